@@ -233,9 +233,9 @@ class GPFactorModel(Method):
         s.beta = min(s.beta, 1e4)
         s.t = np.linspace(0.0, 1.0, T)
         s.mphi = np.zeros((T, D, K))
-        self._init_priors(s, rng)
         s.logdet_w = np.linalg.slogdet(s.Sw)[1]
         s.logdet_f = np.linalg.slogdet(s.Sf)[1]
+        self._init_priors(s, rng)
         self._refresh(s)
         self._update_precisions(s)
         return s
@@ -333,15 +333,24 @@ class GPFactorModel(Method):
         return float((s.Y ** 2 * s.O).sum() - 2 * (s.Y * pred * s.O).sum() + quad)
 
     def _update_precisions(self, s):
-        """Eqs. 6.36-6.38 as Gamma posteriors."""
+        """Eqs. 6.36-6.38 as Gamma posteriors: the factor part, the loadings part, then beta."""
+        self._update_eta(s)
+        self._update_gamma(s)
+        self._update_beta(s)
+
+    def _update_eta(self, s):
         s.fphi = self._f_minus_phi(s)
         s.eta_shape = self.a + s.T * s.D / 2
         s.eta_rate = self.b + s.fphi / 2
         s.eta = s.eta_shape / s.eta_rate
+
+    def _update_gamma(self, s):
         ww = (s.mw ** 2).sum(0) + np.einsum("nkk->k", s.Sw)
         s.gamma_shape = self.a + s.N / 2
         s.gamma_rate = self.b + ww / 2
         s.gamma = s.gamma_shape / s.gamma_rate
+
+    def _update_beta(self, s):
         s.esq = self._expected_sq_error(s)
         s.beta_shape = s.nobs / 2
         s.beta_rate = max(s.esq, 1e-12 * s.nobs) / 2
@@ -372,18 +381,28 @@ class GPFactorModel(Method):
                 prior.set(result.x)
                 s.stats[j] = prior.statistics()
 
-    # ---- the bound
+    # ---- the bound: likelihood + loadings part + factors part + beta
     def bound(self, s) -> float:
         """The variational lower bound (constants dropped)."""
-        K = s.K
         e_ln_beta = digamma(s.beta_shape) - np.log(s.beta_rate)
-        e_ln_gamma = digamma(s.gamma_shape) - np.log(s.gamma_rate)
-        e_ln_eta = digamma(s.eta_shape) - np.log(s.eta_rate)
-        ww = (s.mw ** 2).sum(0) + np.einsum("nkk->k", s.Sw)
         value = s.nobs / 2 * e_ln_beta - s.beta * s.esq / 2
-        value += np.sum(s.N / 2 * e_ln_gamma - s.gamma * ww / 2) + 0.5 * s.logdet_w.sum()
-        value += np.sum(s.T * s.D / 2 * e_ln_eta - s.eta * s.fphi / 2) + 0.5 * s.logdet_f.sum()
-        for j in range(K):
+        value += self._bound_loadings(s) + self._bound_factors(s)
+        # Jeffreys prior on beta (eq. 6.14) and the entropy of q(beta)
+        value += -e_ln_beta + _gamma_entropy(s.beta_shape, s.beta_rate)
+        return float(value)
+
+    def _bound_loadings(self, s) -> float:
+        """E ln p(W | gamma) + E ln p(gamma) + H(q(W)) + H(q(gamma)), ARD Gaussian rows (eq. 6.8)."""
+        e_ln_gamma = digamma(s.gamma_shape) - np.log(s.gamma_rate)
+        ww = (s.mw ** 2).sum(0) + np.einsum("nkk->k", s.Sw)
+        value = np.sum(s.N / 2 * e_ln_gamma - s.gamma * ww / 2) + 0.5 * s.logdet_w.sum()
+        return value + self._gamma_terms(s.gamma_shape, s.gamma_rate, s.gamma)
+
+    def _bound_factors(self, s) -> float:
+        """The factor part: f | phi (eq. 6.9), the inducing outputs q(u), KL of q(X), q(eta)."""
+        e_ln_eta = digamma(s.eta_shape) - np.log(s.eta_rate)
+        value = np.sum(s.T * s.D / 2 * e_ln_eta - s.eta * s.fphi / 2) + 0.5 * s.logdet_f.sum()
+        for j in range(s.K):
             psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
             Kinv = _spd_inv(Kmm)
             ld_k = np.linalg.slogdet(Kmm)[1]
@@ -391,14 +410,13 @@ class GPFactorModel(Method):
             value -= 0.5 * (s.D * (np.sum(Kinv * s.S_u[j]) - s.M + ld_k - ld_su)
                             + np.sum(s.mu_u[j] * (Kinv @ s.mu_u[j])))
             value -= kl
-        for shape, rate, e_ln, mean in ((s.gamma_shape, s.gamma_rate, e_ln_gamma, s.gamma),
-                                        (s.eta_shape, s.eta_rate, e_ln_eta, s.eta)):
-            prior = self.a * np.log(self.b) - gammaln(self.a) + (self.a - 1) * e_ln - self.b * mean
-            entropy = shape - np.log(rate) + gammaln(shape) + (1 - shape) * digamma(shape)
-            value += np.sum(prior + entropy)
-        value += -e_ln_beta + (s.beta_shape - np.log(s.beta_rate) + gammaln(s.beta_shape)
-                               + (1 - s.beta_shape) * digamma(s.beta_shape))
-        return float(value)
+        return value + self._gamma_terms(s.eta_shape, s.eta_rate, s.eta)
+
+    def _gamma_terms(self, shape, rate, mean) -> float:
+        """E ln G(x | a, b) + H(G(x | shape, rate)), summed over the entries."""
+        e_ln = digamma(shape) - np.log(rate)
+        prior = self.a * np.log(self.b) - gammaln(self.a) + (self.a - 1) * e_ln - self.b * mean
+        return float(np.sum(prior + _gamma_entropy(shape, rate)))
 
     # ---- fit
     def _fit(self, Y, rng, context, monitor=None):
@@ -428,7 +446,14 @@ class GPFactorModel(Method):
         return Completion(mean=mean, variance=np.maximum(variance, 0.0), trace=trace,
                           info={"iterations": len(trace), "converged": converged, "beta": s.beta,
                                 "gamma": s.gamma.copy(), "loadings": s.mw.copy(),
-                                "objective": "variational lower bound"})
+                                "objective": "variational lower bound", **self._extra_info(s)})
+
+    def _extra_info(self, s) -> dict:
+        return {}
+
+
+def _gamma_entropy(shape, rate):
+    return shape - np.log(rate) + gammaln(shape) + (1 - shape) * digamma(shape)
 
 
 def _spd_inv(K: np.ndarray) -> np.ndarray:
@@ -489,37 +514,31 @@ class VBMC(GPFactorModel):
     def _f_minus_phi(self, s):
         return (s.mf ** 2).sum(0) + np.einsum("xkk->k", s.Sf)  # <f_j^T f_j>, eq. 6.42
 
-    def _update_precisions(self, s):
-        s.ww = (s.mw ** 2).sum(0) + np.einsum("nkk->k", s.Sw)
+    def _update_eta(self, s):
+        pass  # the rows of F share the columns' precisions gamma (below)
+
+    def _update_gamma(self, s):
+        ww = (s.mw ** 2).sum(0) + np.einsum("nkk->k", s.Sw)
         s.fphi = self._f_minus_phi(s)
         s.gamma_shape = self.a + (s.N + s.T * s.D) / 2
-        s.gamma_rate = self.b + (s.ww + s.fphi) / 2
+        s.gamma_rate = self.b + (ww + s.fphi) / 2
         s.gamma = s.gamma_shape / s.gamma_rate
-        s.eta = s.gamma  # the rows of F share the columns' precisions
-        s.esq = self._expected_sq_error(s)
-        s.beta_shape = s.nobs / 2
-        s.beta_rate = max(s.esq, 1e-12 * s.nobs) / 2
-        s.beta = s.beta_shape / s.beta_rate
+        s.eta = s.gamma
 
-    def bound(self, s) -> float:
-        e_ln_beta = digamma(s.beta_shape) - np.log(s.beta_rate)
+    def _bound_loadings(self, s) -> float:
+        """W and F share the column precisions gamma: both enter here, the factor part is empty."""
         e_ln_gamma = digamma(s.gamma_shape) - np.log(s.gamma_rate)
         ww = (s.mw ** 2).sum(0) + np.einsum("nkk->k", s.Sw)
-        value = s.nobs / 2 * e_ln_beta - s.beta * s.esq / 2
-        value += np.sum((s.N + s.T * s.D) / 2 * e_ln_gamma - s.gamma * (ww + s.fphi) / 2)
+        value = np.sum((s.N + s.T * s.D) / 2 * e_ln_gamma - s.gamma * (ww + s.fphi) / 2)
         value += 0.5 * s.logdet_w.sum() + 0.5 * s.logdet_f.sum()
-        prior = self.a * np.log(self.b) - gammaln(self.a) + (self.a - 1) * e_ln_gamma - self.b * s.gamma
-        entropy = s.gamma_shape - np.log(s.gamma_rate) + gammaln(s.gamma_shape) + (1 - s.gamma_shape) * digamma(s.gamma_shape)
-        value += np.sum(prior + entropy)
-        value += -e_ln_beta + (s.beta_shape - np.log(s.beta_rate) + gammaln(s.beta_shape)
-                               + (1 - s.beta_shape) * digamma(s.beta_shape))
-        return float(value)
+        return value + self._gamma_terms(s.gamma_shape, s.gamma_rate, s.gamma)
 
-    def _fit(self, Y, rng, context, monitor=None):
-        completion = super()._fit(Y, rng, context, monitor)
-        energy = (completion.info["loadings"] ** 2).sum(axis=0)  # a column the ARD pruned has ~0 energy
-        completion.info["effective_rank"] = int((energy > 1e-6 * energy.max()).sum())
-        return completion
+    def _bound_factors(self, s) -> float:
+        return 0.0
+
+    def _extra_info(self, s) -> dict:
+        energy = (s.mw ** 2).sum(axis=0)  # a column the ARD pruned has ~0 energy
+        return {"effective_rank": int((energy > 1e-6 * energy.max()).sum())}
 
 
 class MultiGPDS(GPFactorModel):

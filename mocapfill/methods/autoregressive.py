@@ -1,0 +1,140 @@
+"""AR1 (thesis section 6.3.1.1): the Multi-GPDS likelihood and ARD loadings with a first-order
+autoregressive prior on every factor f_ij, and a joint Normal-Gamma prior on its start mean and
+precision:
+    f_1ij ~ N(mu_ij, 1/lambda_ij),  f_tij ~ N(f_(t-1)ij, 1/lambda_ij),
+    (mu_ij, lambda_ij) ~ N(mu_0, 1/(beta_0 lambda_ij)) G(a_0, b_0).
+As written (and as ERRATA notes) the coefficient is 1: a random walk.
+
+Inference: q(W) row-wise as in the Multi-GPDS (eqs. 6.19-6.23, the shared skeleton), and for each
+output dimension i one Gaussian q(f_i) jointly over all times and all N_h factors. Its precision is
+block tridiagonal (blocks N_h x N_h: the likelihood's beta sum_n <w_n w_n^T> on the diagonal, the
+random walk's -diag(<lambda_i>) off it), so an information-form Kalman smoother (forward
+elimination, backward pass; Rauch-Tung-Striebel in information form) gives the means, the marginal
+covariances the W update needs, the lag-one cross-covariances the prior needs, and the
+log-determinant, in O(T N_h^3) per dimension. This is richer than the row-wise q(f_ti) of the
+Multi-GPDS (it keeps the correlations over time), and exact coordinate ascent.
+q(mu_ij, lambda_ij) is Normal-Gamma (conjugate): beta_n = beta_0 + 1,
+mu_n = (beta_0 mu_0 + <f_1>) / beta_n, a_n = a_0 + T/2,
+b_n = b_0 + 1/2 [sum_t <(f_t - f_(t-1))^2> + var(f_1) + beta_0 (<f_1> - mu_0)^2 / beta_n].
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.special import digamma, gammaln
+
+from . import positive
+from .gpfactor import GPFactorModel
+
+
+def block_tridiagonal_smoother(diag: np.ndarray, coupling: np.ndarray, rhs: np.ndarray):
+    """Gaussian with precision J (block tridiagonal) and linear term h, batched over a leading axis.
+
+    diag [T, B, K, K]: the diagonal blocks J_tt; coupling [B, K]: J_(t,t+1) = -diag(coupling)
+    (the same at every t, as for a random walk); rhs [T, B, K].
+    Returns means [T, B, K], marginal covariances [T, B, K, K], the diagonals of the lag-one
+    cross-covariances Cov(x_t, x_(t+1)) [T-1, B, K] and log|J| [B].
+    """
+    T = diag.shape[0]
+    lam = coupling[:, :, None]
+    P = np.empty_like(diag)        # P_t = S_t^-1, S_t the Schur complements of the forward pass
+    g = np.empty_like(rhs)
+    logdet = np.zeros(diag.shape[1])
+    S = diag[0]
+    g[0] = rhs[0]
+    for t in range(T):
+        if t:
+            # S_t = J_tt - B^T S_(t-1)^-1 B with B = -diag(lambda): scale rows and columns
+            S = diag[t] - lam * P[t - 1] * coupling[:, None, :]
+            g[t] = rhs[t] + coupling * np.einsum("bkl,bl->bk", P[t - 1], g[t - 1])
+        L = np.linalg.cholesky(S)
+        logdet += 2.0 * np.log(np.einsum("bkk->bk", L)).sum(1)
+        P[t] = np.linalg.inv(S)
+    mean = np.empty_like(rhs)
+    cov = np.empty_like(diag)
+    cross = np.empty((max(T - 1, 0),) + rhs.shape[1:])
+    mean[T - 1] = np.einsum("bkl,bl->bk", P[T - 1], g[T - 1])
+    cov[T - 1] = P[T - 1]
+    for t in range(T - 2, -1, -1):
+        mean[t] = np.einsum("bkl,bl->bk", P[t], g[t] + coupling * mean[t + 1])
+        G = P[t] * coupling[:, None, :]              # P_t diag(lambda): the smoother gain
+        C = G @ cov[t + 1]                           # Cov(x_t, x_(t+1))
+        cov[t] = P[t] + C @ G.transpose(0, 2, 1)
+        cross[t] = np.einsum("bkk->bk", C)
+    return mean, cov, cross, logdet
+
+
+class AR1(GPFactorModel):
+    name = "ar1"
+    summary = "AR1: the Multi-GPDS likelihood with random-walk factor priors (Normal-Gamma), VB with a Kalman smoother"
+    reference = "thesis section 6.3.1.1"
+
+    def __init__(self, n_factors: int = 64, max_iter: int = 100, tol: float = 1e-5, a: float = 1e-3,
+                 b: float = 1e-3, mu0: float = 0.0, beta0: float = 1e-3):
+        self.n_factors = positive("n_factors", n_factors, integer=True)
+        self.max_iter = positive("max_iter", max_iter, integer=True)
+        self.tol = positive("tol", tol)
+        self.a, self.b = positive("a", a), positive("b", b)   # also a_0, b_0 of the Normal-Gamma
+        self.mu0, self.beta0 = float(mu0), positive("beta0", beta0)
+        self.n_gd, self.n_freq = 0, 1  # every update is closed-form
+
+    def _check_sizes(self, T):
+        pass
+
+    def _init_priors(self, s, rng):
+        # the starting q(f) has independent rows (no cross-covariance in time)
+        F3 = s.mf.reshape(s.T, s.D, s.K)
+        var = np.einsum("xkk->xk", s.Sf).reshape(s.T, s.D, s.K)
+        s.rw_first, s.rw_first_var = F3[0].copy(), var[0].copy()
+        s.rw_steps = (np.diff(F3, axis=0) ** 2 + var[1:] + var[:-1]).sum(0)
+        self._update_eta(s)
+
+    def _update_u(self, s):
+        pass
+
+    def _f_minus_phi(self, s):
+        return np.zeros(s.K)  # the factor part reads the random-walk statistics instead
+
+    def _update_f(self, s):
+        T, D, K = s.T, s.D, s.K
+        W2 = (s.mw[:, :, None] * s.mw[:, None, :] + s.Sw).reshape(-1, K * K)
+        s.OW2 = s.O.T @ W2
+        s.Sf = s.F2 = None
+        diag = s.beta * s.OW2.reshape(T, D, K, K)
+        # random-walk prior: lambda on the diagonal twice inside, once at t = T (the start term at t = 1)
+        weight = np.full(T, 2.0)
+        weight[-1] = 1.0
+        if T == 1:
+            weight[0] = 1.0
+        idx = np.arange(K)
+        diag[:, :, idx, idx] += weight[:, None, None] * s.lam[None]
+        rhs = (s.beta * (s.Y.T @ s.mw)).reshape(T, D, K)
+        rhs[0] += s.lam * s.ng_mean
+        mean, cov, cross, logdet = block_tridiagonal_smoother(diag, s.lam, rhs)
+        del diag
+        s.mf = mean.reshape(T * D, K)
+        s.Sf = cov.reshape(T * D, K, K)
+        var = np.einsum("tbkk->tbk", cov)
+        s.rw_first, s.rw_first_var = mean[0], var[0]
+        s.rw_steps = ((np.diff(mean, axis=0) ** 2) + var[1:] + var[:-1] - 2 * cross).sum(0)
+        s.logdet_f = -logdet  # log|Sigma_f| per dimension
+
+    def _update_eta(self, s):
+        """The Normal-Gamma posterior of (mu_ij, lambda_ij)."""
+        s.ng_beta = self.beta0 + 1.0
+        s.ng_mean = (self.beta0 * self.mu0 + s.rw_first) / s.ng_beta
+        s.ng_shape = self.a + s.T / 2
+        s.ng_rate = self.b + 0.5 * (s.rw_steps + s.rw_first_var
+                                    + self.beta0 * (s.rw_first - self.mu0) ** 2 / s.ng_beta)
+        s.lam = s.ng_shape / s.ng_rate
+
+    def _bound_factors(self, s) -> float:
+        e_ln_lam = digamma(s.ng_shape) - np.log(s.ng_rate)
+        start = (s.rw_first - s.ng_mean) ** 2 + s.rw_first_var
+        value = np.sum(s.T / 2 * e_ln_lam - s.lam / 2 * (s.rw_steps + start) - 0.5 / s.ng_beta)
+        value += 0.5 * s.logdet_f.sum()
+        # - KL(NG(mu_n, beta_n, a_n, b_n) || NG(mu_0, beta_0, a_0, b_0))
+        kl_gamma = ((s.ng_shape - self.a) * digamma(s.ng_shape) - gammaln(s.ng_shape) + gammaln(self.a)
+                    + self.a * (np.log(s.ng_rate) - np.log(self.b)) + s.ng_shape * (self.b - s.ng_rate) / s.ng_rate)
+        kl_mean = 0.5 * (self.beta0 / s.ng_beta - 1 + np.log(s.ng_beta / self.beta0)
+                         + self.beta0 * s.lam * (s.ng_mean - self.mu0) ** 2)
+        return float(value - np.sum(kl_gamma + kl_mean))
