@@ -9,7 +9,7 @@ import pytest
 from scipy.special import digamma
 
 from mocapfill import methods
-from mocapfill.methods.autoregressive import block_tridiagonal_smoother
+from mocapfill.methods import gaussian_chain
 
 from test_mgpds import model_data
 
@@ -127,21 +127,33 @@ def test_ibp_multinomial_bound_is_a_lower_bound():
     np.testing.assert_allclose(ln_pi, np.cumsum(digamma(s.tau1) - digamma(s.tau1 + s.tau2)))
 
 
-def test_block_tridiagonal_smoother_against_the_dense_inverse():
-    rng = np.random.default_rng(0)
-    T, B, K = 6, 3, 4
+def dense_chain(diag, off, b):
+    T, _, K, _ = diag.shape
+    block = np.diag(off[b]) if off.ndim == 2 else off[b]
+    J = np.zeros((T * K, T * K))
+    for t in range(T):
+        J[t * K:(t + 1) * K, t * K:(t + 1) * K] = diag[t, b]
+        if t < T - 1:
+            J[t * K:(t + 1) * K, (t + 1) * K:(t + 2) * K] = block
+            J[(t + 1) * K:(t + 2) * K, t * K:(t + 1) * K] = block.T
+    return J
+
+
+def random_chain(rng, T=6, B=3, K=4, full=False):
     A = rng.normal(size=(T, B, K, K))
     diag = A @ A.transpose(0, 1, 3, 2) + 4 * np.eye(K)
-    lam = 0.5 + rng.random((B, K))
-    rhs = rng.normal(size=(T, B, K))
-    mean, cov, cross, logdet = block_tridiagonal_smoother(diag, lam, rhs)
+    off = 0.5 * rng.normal(size=(B, K, K)) if full else -(0.5 + rng.random((B, K)))
+    return diag, off, rng.normal(size=(T, B, K))
+
+
+@pytest.mark.parametrize("full", [False, True])
+def test_gaussian_chain_smoother_against_the_dense_inverse(full):
+    rng = np.random.default_rng(0)
+    diag, off, rhs = random_chain(rng, full=full)
+    T, B, K = rhs.shape
+    mean, cov, cross, logdet = gaussian_chain.smooth(diag, off, rhs)
     for b in range(B):
-        J = np.zeros((T * K, T * K))
-        for t in range(T):
-            J[t * K:(t + 1) * K, t * K:(t + 1) * K] = diag[t, b]
-            if t < T - 1:
-                J[t * K:(t + 1) * K, (t + 1) * K:(t + 2) * K] = -np.diag(lam[b])
-                J[(t + 1) * K:(t + 2) * K, t * K:(t + 1) * K] = -np.diag(lam[b])
+        J = dense_chain(diag, off, b)
         Sigma = np.linalg.inv(J)
         np.testing.assert_allclose(mean[:, b].ravel(), Sigma @ rhs[:, b].ravel(), atol=1e-12)
         for t in range(T):
@@ -150,6 +162,24 @@ def test_block_tridiagonal_smoother_against_the_dense_inverse():
                 np.testing.assert_allclose(cross[t, b], np.diag(Sigma[t * K:(t + 1) * K, (t + 1) * K:(t + 2) * K]),
                                            atol=1e-12)
         assert abs(logdet[b] - np.linalg.slogdet(J)[1]) < 1e-10
+
+
+def test_gaussian_chain_sampler_matches_the_dense_moments():
+    """Forward-filtering backward-sampling draws from the whole joint: the sample mean and
+    covariance of 40 000 draws match J^-1 h and J^-1, lag-two covariances included."""
+    rng = np.random.default_rng(1)
+    diag, off, rhs = random_chain(rng, T=4, B=2, K=3, full=True)
+    S = 40000
+    for b in range(2):
+        # S independent copies of chain b side by side in the batch axis: S draws at once
+        x = gaussian_chain.sample(np.repeat(diag[:, b:b + 1], S, axis=1), np.repeat(off[b:b + 1], S, axis=0),
+                                  np.repeat(rhs[:, b:b + 1], S, axis=1), rng)
+        x = x.transpose(1, 0, 2).reshape(S, -1)
+        J = dense_chain(diag, off, b)
+        Sigma = np.linalg.inv(J)
+        se = np.sqrt(np.diag(Sigma) / S)
+        assert (np.abs(x.mean(0) - Sigma @ rhs[:, b].ravel()) < 5 * se).all()
+        np.testing.assert_allclose(np.cov(x.T), Sigma, atol=5 * np.sqrt(2 / S) * np.diag(Sigma).max())
 
 
 def random_walk_data(seed=3, N=20, T=30, D=6, K=3, lam=400.0, noise=0.05):

@@ -8,8 +8,8 @@ As written (and as ERRATA notes) the coefficient is 1: a random walk.
 Inference: q(W) row-wise as in the Multi-GPDS (eqs. 6.19-6.23, the shared skeleton), and for each
 output dimension i one Gaussian q(f_i) jointly over all times and all N_h factors. Its precision is
 block tridiagonal (blocks N_h x N_h: the likelihood's beta sum_n <w_n w_n^T> on the diagonal, the
-random walk's -diag(<lambda_i>) off it), so an information-form Kalman smoother (forward
-elimination, backward pass; Rauch-Tung-Striebel in information form) gives the means, the marginal
+random walk's -diag(<lambda_i>) off it), so an information-form Kalman smoother (gaussian_chain.py)
+gives the means, the marginal
 covariances the W update needs, the lag-one cross-covariances the prior needs, and the
 log-determinant, in O(T N_h^3) per dimension. This is richer than the row-wise q(f_ti) of the
 Multi-GPDS (it keeps the correlations over time), and exact coordinate ascent.
@@ -23,44 +23,8 @@ import numpy as np
 from scipy.special import digamma, gammaln
 
 from . import positive
+from . import gaussian_chain
 from .gpfactor import GPFactorModel
-
-
-def block_tridiagonal_smoother(diag: np.ndarray, coupling: np.ndarray, rhs: np.ndarray):
-    """Gaussian with precision J (block tridiagonal) and linear term h, batched over a leading axis.
-
-    diag [T, B, K, K]: the diagonal blocks J_tt; coupling [B, K]: J_(t,t+1) = -diag(coupling)
-    (the same at every t, as for a random walk); rhs [T, B, K].
-    Returns means [T, B, K], marginal covariances [T, B, K, K], the diagonals of the lag-one
-    cross-covariances Cov(x_t, x_(t+1)) [T-1, B, K] and log|J| [B].
-    """
-    T = diag.shape[0]
-    lam = coupling[:, :, None]
-    P = np.empty_like(diag)        # P_t = S_t^-1, S_t the Schur complements of the forward pass
-    g = np.empty_like(rhs)
-    logdet = np.zeros(diag.shape[1])
-    S = diag[0]
-    g[0] = rhs[0]
-    for t in range(T):
-        if t:
-            # S_t = J_tt - B^T S_(t-1)^-1 B with B = -diag(lambda): scale rows and columns
-            S = diag[t] - lam * P[t - 1] * coupling[:, None, :]
-            g[t] = rhs[t] + coupling * np.einsum("bkl,bl->bk", P[t - 1], g[t - 1])
-        L = np.linalg.cholesky(S)
-        logdet += 2.0 * np.log(np.einsum("bkk->bk", L)).sum(1)
-        P[t] = np.linalg.inv(S)
-    mean = np.empty_like(rhs)
-    cov = np.empty_like(diag)
-    cross = np.empty((max(T - 1, 0),) + rhs.shape[1:])
-    mean[T - 1] = np.einsum("bkl,bl->bk", P[T - 1], g[T - 1])
-    cov[T - 1] = P[T - 1]
-    for t in range(T - 2, -1, -1):
-        mean[t] = np.einsum("bkl,bl->bk", P[t], g[t] + coupling * mean[t + 1])
-        G = P[t] * coupling[:, None, :]              # P_t diag(lambda): the smoother gain
-        C = G @ cov[t + 1]                           # Cov(x_t, x_(t+1))
-        cov[t] = P[t] + C @ G.transpose(0, 2, 1)
-        cross[t] = np.einsum("bkk->bk", C)
-    return mean, cov, cross, logdet
 
 
 class AR1(GPFactorModel):
@@ -109,7 +73,7 @@ class AR1(GPFactorModel):
         diag[:, :, idx, idx] += weight[:, None, None] * s.lam[None]
         rhs = (s.beta * (s.Y.T @ s.mw)).reshape(T, D, K)
         rhs[0] += s.lam * s.ng_mean
-        mean, cov, cross, logdet = block_tridiagonal_smoother(diag, s.lam, rhs)
+        mean, cov, cross, logdet = gaussian_chain.smooth(diag, -s.lam, rhs)
         del diag
         s.mf = mean.reshape(T * D, K)
         s.Sf = cov.reshape(T * D, K, K)

@@ -1,0 +1,91 @@
+"""Gaussian chains: a Gaussian over x_1..x_T whose precision J is block tridiagonal, in information
+form (J and the linear term h, mean J^-1 h), batched over a leading axis.
+
+This is the shape of every temporal posterior in the product: the VB posterior of the AR1
+factors, and the Gibbs conditionals of the tensor models' temporal loadings and LDS states. One
+forward elimination (the Schur complements S_t = J_tt - J_(t-1,t)^T S_(t-1)^-1 J_(t-1,t), an
+information-form Kalman filter) then either a backward smoothing pass (Rauch-Tung-Striebel:
+means, marginal and lag-one covariances, log|J|) or backward sampling (an exact joint draw,
+forward-filtering backward-sampling).
+
+`diag` [T, B, K, K] are the blocks J_tt. `offdiag` is J_(t,t+1), the same for every t: either
+[B, K] (a diagonal block, as for random walks) or [B, K, K].
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def _left(off, X):
+    """off^T X for the coupling block (X [B, K] or [B, K, K])."""
+    if off.ndim == 2:
+        return off[:, :, None] * X if X.ndim == 3 else off * X
+    return np.einsum("blk,bl...->bk...", off, X)
+
+
+def _right(X, off):
+    """X off for X [B, K, K]."""
+    if off.ndim == 2:
+        return X * off[:, None, :]
+    return X @ off
+
+
+def _forward(diag, offdiag, rhs):
+    T = diag.shape[0]
+    P = np.empty_like(diag)    # S_t^-1
+    chol = np.empty_like(diag)  # Cholesky factors of S_t
+    g = np.empty_like(rhs)
+    logdet = np.zeros(diag.shape[1])
+    for t in range(T):
+        if t:
+            S = diag[t] - _left(offdiag, _right(P[t - 1], offdiag))
+            g[t] = rhs[t] - _left(offdiag, np.einsum("bkl,bl->bk", P[t - 1], g[t - 1]))
+        else:
+            S = diag[0]
+            g[0] = rhs[0]
+        S = 0.5 * (S + S.transpose(0, 2, 1))
+        chol[t] = np.linalg.cholesky(S)
+        logdet += 2.0 * np.log(np.einsum("bkk->bk", chol[t])).sum(1)
+        P[t] = np.linalg.inv(S)
+    return P, chol, g, logdet
+
+
+def _coupled(offdiag, x):
+    """J_(t,t+1) x_(t+1) for x [B, K]."""
+    if offdiag.ndim == 2:
+        return offdiag * x
+    return np.einsum("bkl,bl->bk", offdiag, x)
+
+
+def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray):
+    """Means [T, B, K], marginal covariances [T, B, K, K], the diagonals of Cov(x_t, x_(t+1))
+    [T-1, B, K] and log|J| [B]."""
+    T = diag.shape[0]
+    P, _, g, logdet = _forward(diag, offdiag, rhs)
+    mean = np.empty_like(rhs)
+    cov = np.empty_like(diag)
+    cross = np.empty((max(T - 1, 0),) + rhs.shape[1:])
+    mean[T - 1] = np.einsum("bkl,bl->bk", P[T - 1], g[T - 1])
+    cov[T - 1] = P[T - 1]
+    for t in range(T - 2, -1, -1):
+        mean[t] = np.einsum("bkl,bl->bk", P[t], g[t] - _coupled(offdiag, mean[t + 1]))
+        G = -_right(P[t], offdiag)               # the smoother gain -S_t^-1 J_(t,t+1)
+        C = G @ cov[t + 1]                       # Cov(x_t, x_(t+1))
+        cov[t] = P[t] + C @ G.transpose(0, 2, 1)
+        cross[t] = np.einsum("bkk->bk", C)
+    return mean, cov, cross, logdet
+
+
+def sample(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One exact joint draw x_1..x_T [T, B, K] (forward filtering, backward sampling):
+    x_T ~ N(S_T^-1 g_T, S_T^-1), x_t | x_(t+1) ~ N(S_t^-1 (g_t - J_(t,t+1) x_(t+1)), S_t^-1)."""
+    T = diag.shape[0]
+    P, chol, g, _ = _forward(diag, offdiag, rhs)
+    noise = rng.standard_normal(rhs.shape)
+    x = np.empty_like(rhs)
+    for t in range(T - 1, -1, -1):
+        target = g[t] if t == T - 1 else g[t] - _coupled(offdiag, x[t + 1])
+        # L^-T eps has covariance (L L^T)^-1 = S_t^-1
+        x[t] = np.einsum("bkl,bl->bk", P[t], target) + np.linalg.solve(chol[t].transpose(0, 2, 1),
+                                                                       noise[t][..., None])[..., 0]
+    return x
