@@ -35,6 +35,8 @@ def fast(name, **extra):
     cls = methods.get(name)
     if "n_inducing" in cls.params():  # the GP factor models: a few VB iterations, one hyper round
         return cls.from_params({"max_iter": "5", "n_freq": "4", "n_factors": "8", **extra})
+    if "n_samples" in cls.params():  # the Gibbs samplers: a short chain
+        return cls.from_params({"n_samples": "30", "n_average": "10", "n_factors": "8", **extra})
     if "n_factors" in cls.params():  # the other VB factor models: a few iterations
         return cls.from_params({"max_iter": "5", "n_factors": "8", **extra})
     return cls.from_params({"max_iter": "60"} if "max_iter" in cls.params() else {})
@@ -119,7 +121,10 @@ def test_extreme_coordinate_scales(name, scale):
 @pytest.mark.parametrize("name", METHODS)
 def test_fewer_sequences_than_factors(name):
     recs = base_recordings(pieces=2)  # N = 2, far below the default 64 factors
-    extra = {"n_factors": "64", "max_iter": "2"} if "n_factors" in methods.get(name).params() else {}
+    params = methods.get(name).params()
+    extra = {}
+    if "n_factors" in params:  # a short run: this is about sizes, not convergence
+        extra = {"n_factors": "64", **({"n_samples": "3", "n_average": "2"} if "n_samples" in params else {"max_iter": "2"})}
     assert check(name, recs, damaged(recs), **extra) in ("filled", "unfilled")
 
 

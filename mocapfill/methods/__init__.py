@@ -159,4 +159,4 @@ def names() -> list[str]:
 
 
 def _load_all():
-    from . import interpolation, lowrank, practitioners, gpfactor, sparseloadings, autoregressive  # noqa: F401,I001  (registration order = listing order)
+    from . import interpolation, lowrank, practitioners, gpfactor, sparseloadings, autoregressive, tensor_gibbs  # noqa: F401,I001  (registration order = listing order)
