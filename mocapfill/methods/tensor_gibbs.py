@@ -160,6 +160,9 @@ class CPGibbs(Method):
         s.O_group = flat[:, first].reshape(N, T, len(first))
         s.group_sum = np.zeros((len(first), D))
         s.group_sum[s.dim_group, np.arange(D)] = 1.0
+        Gr = len(first)
+        s.O_E = s.O_group.transpose(0, 2, 1).reshape(N * Gr, T).copy()   # rows (n, g), for E
+        s.O_F = s.O_group.transpose(1, 2, 0).reshape(T * Gr, N).copy()   # rows (t, g), for F
         scale = K ** (-1 / 6)  # unit-variance products of three factors summed over K
         s.W = scale * rng.standard_normal((N, K))
         s.G = scale * rng.standard_normal((D, K))
@@ -192,7 +195,7 @@ class CPGibbs(Method):
     #   V_i = sum_n beta_n (w_n w_n^T)_p o E_ng(i)
     #   V_t = sum_g G_g o F_tg,                   F_tg = sum_n o_ntg beta_n (w_n w_n^T)_p
     # E and F are two BLAS products; chunks of sequences bound the memory (chunk * groups * K^2 / 2).
-    chunk = 32
+    chunk = 64
 
     def _sample_loadings(self, s, rng):
         """All w_n (D.1-D.5), then all g_i (D.16-D.20), then z (D.6-D.10 or the random-walk chain)."""
@@ -203,18 +206,15 @@ class CPGibbs(Method):
         YG = s.Y @ s.G                                                # [N, T, K]
         P0w, h0w = self._row_prior(s, "w")
         Vg = np.zeros((Gr, zp.shape[1]))
-        F = np.zeros((T * Gr, zp.shape[1]))
         for lo in range(0, N, self.chunk):
             sl = slice(lo, lo + self.chunk)
-            Oc = s.O_group[sl]                                        # [n, T, Gr]
-            n = len(Oc)
-            E = (Oc.transpose(0, 2, 1).reshape(n * Gr, T) @ zp).reshape(n, Gr, -1)
+            n = len(s.W[sl])
+            E = (s.O_E[lo * Gr:(lo + n) * Gr] @ zp).reshape(n, Gr, -1)
             Vw = np.einsum("ngp,gp->np", E, gp) * s.beta[sl, None]
             bw = s.beta[sl, None] * np.einsum("ntk,tk->nk", YG[sl], s.Z)
             s.W[sl] = sample_gaussian(unpack(Vw, K) + P0w[None], bw + h0w[None], rng)
-            wp = packed_outer(s.W[sl]) * s.beta[sl, None]
-            Vg += np.einsum("np,ngp->gp", wp, E)
-            F += Oc.transpose(1, 2, 0).reshape(T * Gr, n) @ wp
+            Vg += np.einsum("np,ngp->gp", packed_outer(s.W[sl]) * s.beta[sl, None], E)
+        F = s.O_F @ (packed_outer(s.W) * s.beta[:, None])              # [T * Gr, P]
         bg = np.einsum("nti,tk,nk->ik", s.Y * s.beta[:, None, None], s.Z, s.W, optimize=True)
         P0g, h0g = self._row_prior(s, "g")
         s.G = sample_gaussian(unpack(Vg, K)[s.dim_group] + P0g[None], bg + h0g[None], rng)
