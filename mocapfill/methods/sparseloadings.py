@@ -10,7 +10,12 @@ likelihood eq. 6.7.
 Inference: the coupled posterior q(what_nj, h_nj) = q(h_nj) q(what_nj | h_nj), fully factorised over
 n and j as the thesis describes: q(h_nj = 1) = omega_nj, q(what | h = 1) = N(m_nj, s_nj) and
 q(what | h = 0) = N(0, 1/<gamma_j>) (the optimum: with h = 0 the likelihood does not see what).
-Each (n, j) is updated in closed form given the rest (sequentially in j, all n at once), with
+The gates start open (omega = omega0 = 0.999) and are held there for the first `warmup` iterations
+while the means and variances of what, the factors and the precisions adapt: started half open, a
+half-learned dictionary lets the slab's Occam factor switch most factors off at once, and a factor
+switched off everywhere returns to its prior and never comes back (on an HDM_mm excerpt: 4 active
+factors and twice the RMSE). Holding omega is a valid coordinate-ascent schedule (the bound still
+never decreases). Each (n, j) is updated in closed form given the rest (sequentially in j, all n at once), with
     1/s = <gamma_j> + <beta> A_njj,   m = s <beta> r_nj,
     logit omega = <ln pi_j> - <ln(1 - pi_j)> + 1/2 ln(s <gamma_j>) + m^2 / (2 s)
 (A_n = sum over the observed (t, i) of sequence n of <f_ti f_ti^T>, r_nj the residual correlation
@@ -45,13 +50,15 @@ class SpikeSlabGP(GPFactorModel):
     summary = "SS-GP: spike-and-slab loadings, GP factors in time (Titsias & Lazaro-Gredilla 2011)"
     reference = "Titsias & Lazaro-Gredilla, NIPS 2011; thesis section 6.3.1.1"
     prior_class = TimeGPPrior
+    version = 2  # the warm-up of the gates
 
     def __init__(self, n_factors: int = 64, n_inducing: int = 10, max_iter: int = 100, tol: float = 1e-5,
                  n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
-                 pi_a: float = 1.0, pi_b: float = 1.0):
+                 pi_a: float = 1.0, pi_b: float = 1.0, warmup: int = 10, omega0: float = 0.999):
         super().__init__(n_factors=n_factors, n_inducing=n_inducing, latent_dim=1, max_iter=max_iter, tol=tol,
                          n_gd=n_gd, n_freq=n_freq, a=a, b=b)
         self.pi_a, self.pi_b = positive("pi_a", pi_a), positive("pi_b", pi_b)
+        self.warmup, self.omega0 = int(warmup), float(omega0)
 
     # ---- the prior on pi: Beta(pi_a, pi_b) per factor
     def _init_activation_prior(self, s):
@@ -74,7 +81,8 @@ class SpikeSlabGP(GPFactorModel):
     # ---- loadings
     def _init_priors(self, s, rng):
         super()._init_priors(s, rng)
-        s.omega = np.full((s.N, s.K), 0.5)
+        s.omega = np.full((s.N, s.K), self.omega0)
+        s.updates = 0
         s.m_hat = s.mw / s.omega
         s.s_hat = np.full((s.N, s.K), 0.1)
         s.q0 = np.ones(s.K)  # precision of q(what | h = 0), kept at <gamma>
@@ -95,12 +103,14 @@ class SpikeSlabGP(GPFactorModel):
         A = s.OF2.reshape(-1, K, K)
         b = s.Y @ s.mf
         log_pi = self._log_pi(s)
+        s.updates += 1
+        hold = s.updates <= self.warmup
         for j in range(K):
-            self._update_loading(s, j, A, b, log_pi)
+            self._update_loading(s, j, A, b, log_pi, hold)
         self._update_activation_prior(s)
         self._set_moments(s)
 
-    def _update_loading(self, s, j, A, b, log_pi):
+    def _update_loading(self, s, j, A, b, log_pi, hold=False):
         """The optimal q(h_nj, what_nj) for all n, the other loadings fixed (A = OF2 as [N, K, K],
         b = Y mf)."""
         beta, gamma = s.beta, s.gamma[j]
@@ -112,7 +122,8 @@ class SpikeSlabGP(GPFactorModel):
         # bound(h = 1) - bound(h = 0) for this (n, j), everything else fixed
         gain = (-0.5 * beta * (mean ** 2 + var) * Ajj + beta * mean * r + 0.5 * np.log(var)
                 - 0.5 * gamma * (mean ** 2 + var) + 0.5 * gamma / s.q0[j] + 0.5 * np.log(s.q0[j]))
-        s.omega[:, j] = expit(log_pi[0][j] - log_pi[1][j] + gain)
+        if not hold:
+            s.omega[:, j] = expit(log_pi[0][j] - log_pi[1][j] + gain)
         s.m_hat[:, j], s.s_hat[:, j] = mean, var
 
     def _update_gamma(self, s):
@@ -142,9 +153,10 @@ class IBPGP(SpikeSlabGP):
     reference = "thesis section 6.3.1.1; Doshi-Velez et al., AISTATS 2009 (variational IBP)"
 
     def __init__(self, n_factors: int = 64, n_inducing: int = 10, max_iter: int = 100, tol: float = 1e-5,
-                 n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3, alpha: float = 5.0):
+                 n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3, alpha: float = 5.0,
+                 warmup: int = 10, omega0: float = 0.999):
         super().__init__(n_factors=n_factors, n_inducing=n_inducing, max_iter=max_iter, tol=tol,
-                         n_gd=n_gd, n_freq=n_freq, a=a, b=b)
+                         n_gd=n_gd, n_freq=n_freq, a=a, b=b, warmup=warmup, omega0=omega0)
         self.alpha = positive("alpha", alpha)
 
     def _init_activation_prior(self, s):
