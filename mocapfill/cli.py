@@ -182,9 +182,12 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 @click.option("--common-markers", is_flag=True, help="Keep only the markers every file has.")
 @click.option("--per-file", is_flag=True, help="Fit each file on its own instead of all files jointly.")
 @click.option("--skip-existing", is_flag=True, help="Keep outputs an earlier (interrupted) run completed.")
+@click.option("--max-sd", type=float, default=None, metavar="X",
+              help="Leave a value missing rather than write a fill whose posterior sd (data units) exceeds X.")
+@click.option("--no-plots", is_flag=True, help="Do not draw DIR/<stem>.png per file.")
 @rate_option
 def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, seed, jobs, scheduler,
-           common_markers, per_file, skip_existing, rate):
+           common_markers, per_file, skip_existing, max_sd, no_plots, rate):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
     from . import pipeline
     from .repair import RepairOptions, run
@@ -193,7 +196,9 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
     options = RepairOptions(method=method, params=tuple(parse_params(params)),
                             processing=pipeline.Processing(segment_seconds, overlap, length, fps),
                             seed=seed, rate=rate, common_markers=common_markers, per_file=per_file, jobs=jobs,
-                            skip_existing=skip_existing, scheduler=scheduler)
+                            skip_existing=skip_existing, scheduler=scheduler, max_sd=max_sd, plots=not no_plots)
+    if max_sd is not None and not max_sd > 0:
+        raise UsageError("--max-sd must be positive")
     report = run(expand_paths(files), out_dir, options, progress=Progress("repair"))
     if not report["succeeded"]:  # nothing was written, not even the report
         for f in report["files"]:

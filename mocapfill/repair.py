@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import formats, methods, parallel, pipeline
-from .errors import MocapfillError
+from .errors import MocapfillError, UsageError
 from .outputs import output_names, remove_stale_parts, write_json, write_text
 from .recording import Recording
 
@@ -30,6 +30,9 @@ class FileResult:
     left_missing: int = 0
     note: str | None = None  # why the method left values unfilled, when it did
     unfilled: dict | None = None  # marker (or BVH joint) -> frames left missing
+    withheld: int = 0  # fills left missing by --max-sd
+    uncertainty: str | None = None  # DIR/<stem>.uncertainty.h5
+    plot: str | None = None  # DIR/<stem>.png
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +47,8 @@ class RepairOptions:
     jobs: int = 1
     skip_existing: bool = False  # keep outputs a previous (interrupted) run finished
     scheduler: str | None = None  # a Dask scheduler address
+    max_sd: float | None = None  # leave a fill missing when its posterior sd (data units) exceeds this
+    plots: bool = True  # DIR/<stem>.png per file
 
 
 def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
@@ -52,13 +57,16 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
     # a single-trial method (pmm, kalman, spline) sees each file whole, at its native rate
     processing = pipeline.Processing() if method.single_trial else options.processing
     filled = pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing)
-    return filled.values, pipeline.left_unfilled(filled)
+    return filled.values, filled.sd, pipeline.left_unfilled(filled)
 
 
 def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dict:
     """Repair `paths` into `out_dir`. Returns the report (also written as report.json/.md)."""
     out_dir = Path(out_dir)
     methods.get(options.method).from_params(dict(options.params))  # bad options fail before any work
+    if options.max_sd is not None and not methods.get(options.method).has_variance:
+        raise UsageError(f"--max-sd needs a method with posterior variances; {options.method} has none "
+                         f"(for example: {', '.join(n for n in methods.names() if methods.get(n).has_variance)})")
     targets = output_names(paths, out_dir)
     results = {p: FileResult(input=p) for p in paths}
     started = time.time()
@@ -98,11 +106,28 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
             for p in group:
                 results[p].error = str(outcome)
             return
-        filled_values, note = outcome
-        for p, values in zip(group, filled_values):
-            _write_one(recordings[p], values, targets[p], results[p], write=p not in done_before)
+        filled_values, sds, note = outcome
+        for k, (p, values) in enumerate(zip(group, filled_values)):
+            sd = sds[k] if sds is not None else None
+            if sd is not None and options.max_sd is not None:
+                withhold = np.isnan(recordings[p].values) & (sd > options.max_sd)
+                values = np.where(withhold, np.nan, values)
+                sd = np.where(withhold, np.nan, sd)
+                results[p].withheld = int(withhold.sum())
+            write = p not in done_before
+            # the side files first: an output that exists (--skip-existing) has its side files
+            if sd is not None:
+                _write_side(targets[p], "uncertainty.h5", results[p], write,
+                            lambda path, r=recordings[p], sd=sd: _save_uncertainty(r, sd, path))
+            if options.plots:
+                _write_side(targets[p], "png", results[p], write,
+                            lambda path, r=recordings[p], v=values, sd=sd: plot_repair(r, v, sd, path))
+            _write_one(recordings[p], values, targets[p], results[p], write=write)
             if results[p].left_missing and note:
                 results[p].note = note
+            if results[p].withheld:
+                results[p].note = ((results[p].note + "; ") if results[p].note else "") + \
+                    f"{results[p].withheld} values with a posterior sd above --max-sd {options.max_sd:g} left missing"
 
     parallel.map_tasks(_fit_group, tasks, options.jobs, progress, on_result=write_group, scheduler=options.scheduler)
 
@@ -112,6 +137,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         "params": dict(options.params),
         "seed": options.seed,
         "processing": dataclasses.asdict(options.processing),
+        "max_sd": options.max_sd,
         "seconds": round(time.time() - started, 3),
         "files": [dataclasses.asdict(results[p]) for p in paths],
         "succeeded": sum(results[p].status == "ok" for p in paths),
@@ -204,6 +230,66 @@ def _write_one(recording: Recording, values: np.ndarray, target: Path, result: F
         result.error = f"{target}: cannot be written ({exc.strerror})"
 
 
+def side_path(target: Path, suffix: str) -> Path:
+    """DIR/<stem>.<suffix> beside the repaired DIR/<stem>.<ext>."""
+    return target.with_name(f"{target.stem}.{suffix}")
+
+
+def _write_side(target: Path, suffix: str, result: FileResult, write: bool, writer) -> None:
+    path = side_path(target, suffix)
+    try:
+        if write:
+            with formats.atomic_path(path) as tmp:
+                writer(tmp)
+        if path.exists():
+            setattr(result, "uncertainty" if suffix.endswith("h5") else "plot", str(path))
+    except OSError as exc:
+        result.error = f"{path}: cannot be written ({exc.strerror})"
+
+
+def _save_uncertainty(recording: Recording, sd: np.ndarray, path: Path) -> None:
+    """The posterior sd of every filled value in data units (0 where observed, NaN where left
+    missing), as a mocapfill HDF5 recording with the input's labels and rate."""
+    from .formats import hdf5
+    hdf5.save(path, sd, recording.labels, recording.rate, recording.units, recording.kind,
+              source=recording.path, joint_of_channel=recording.joint_of_channel)
+
+
+def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None, path: Path, markers: int = 3) -> None:
+    """The most-repaired markers over time: observed against filled (with +-2 sd where known)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    missing = np.isnan(recording.original if recording.original is not None else recording.values)
+    groups = recording.unit_groups("marker")
+    names = _unit_names(recording)
+    order = sorted(range(len(groups)), key=lambda g: -missing[:, groups[g]].any(axis=1).sum())
+    chosen = [g for g in order[:markers] if missing[:, groups[g]].any()] or order[:1]
+    rate = recording.rate or 1.0
+    t = np.arange(recording.frames) / rate
+    fig, axes = plt.subplots(len(chosen), 1, figsize=(8, 2.4 * len(chosen)), dpi=100, sharex=True, squeeze=False)
+    for ax, g in zip(axes[:, 0], chosen):
+        for c, colour in zip(groups[g], ("tab:blue", "tab:orange", "tab:green")):
+            gap = missing[:, c]
+            observed = np.where(gap, np.nan, values[:, c])
+            filled = np.where(gap, values[:, c], np.nan)
+            ax.plot(t, observed, color=colour, lw=1.0)
+            ax.plot(t, filled, color="black", lw=1.0)
+            if sd is not None:
+                band = np.where(gap, sd[:, c], np.nan)
+                ax.fill_between(t, filled - 2 * band, filled + 2 * band, color="grey", alpha=0.35, lw=0)
+        frames = int(missing[:, groups[g]].any(axis=1).sum())
+        ax.set_title(f"{names[g]}: {frames} frames filled", fontsize="small", loc="left")
+        ax.set_ylabel(recording.units or "value", fontsize="small")
+    axes[-1, 0].set_xlabel("time (s)" if recording.rate else "frame")
+    fig.suptitle(f"{Path(recording.path).name}: observed (colour), filled (black)"
+                 + (", +-2 sd (grey)" if sd is not None else ""), fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path, format="png", metadata={"Software": None})
+    plt.close(fig)
+
+
 def render_markdown(report: dict) -> str:
     lines = ["# mocapfill repair report", "",
              f"Method `{report['method']}`, seed {report['seed']}, {report['succeeded']} repaired, "
@@ -219,4 +305,9 @@ def render_markdown(report: dict) -> str:
         out = Path(f["output"]).name if f["output"] else ""
         lines.append(f"| {f['input']} | {out} | {f['frames']} | {f['missing_before']} | {f['filled']} | "
                      f"{f['left_missing']} | {status} |")
+    plots = [f for f in report["files"] if f.get("plot")]
+    if plots:
+        lines += ["", "## The most-repaired markers of each file", ""]
+        for f in plots:
+            lines += [f"### {Path(f['input']).name}", "", f"![{Path(f['plot']).name}]({Path(f['plot']).name})", ""]
     return "\n".join(lines) + "\n"

@@ -215,3 +215,43 @@ def test_repair_per_file_jobs_give_identical_files(tmp_path, copy_fixture):
     assert r1.exit_code == 0 and r2.returncode == 0, r2.stderr
     for name in ("rolling_200.c3d", "gait-header.csv"):
         assert digest(tmp_path / "j1" / name) == digest(tmp_path / "j2" / name)
+
+
+def test_repair_writes_uncertainty_plots_and_honours_max_sd(tmp_path, copy_fixture):
+    """A method with posterior variances: DIR/<stem>.uncertainty.h5 holds the sd of every filled
+    value in data units (0 where observed), DIR/<stem>.png shows the most-repaired markers and
+    report.md links it; --max-sd leaves exactly the fills above it missing and says so."""
+    src = copy_fixture("cmu_85_02_200.c3d")
+    r = invoke("mask", src, "-o", tmp_path / "masked", "--ratio", "0.3", "--units-frac", "0.3", "--seed", "1")
+    assert r.exit_code == 0, r.stderr
+    masked = tmp_path / "masked" / "cmu_85_02_200.c3d"
+    damaged = formats.read(masked).values
+    gaps = np.isnan(damaged)
+    r = invoke("repair", masked, "-o", tmp_path / "out", "--method", "kalman")
+    assert r.exit_code == 0, r.stderr
+    sd = formats.read(tmp_path / "out" / "cmu_85_02_200.uncertainty.h5").values
+    assert sd.shape == damaged.shape
+    assert (sd[~gaps] == 0).all() and (sd[gaps] > 0).all() and np.isfinite(sd).all()
+    png = tmp_path / "out" / "cmu_85_02_200.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "](cmu_85_02_200.png)" in (tmp_path / "out" / "report.md").read_text()
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["files"][0]["uncertainty"].endswith("cmu_85_02_200.uncertainty.h5")
+
+    limit = float(np.median(sd[gaps]))
+    r = invoke("repair", masked, "-o", tmp_path / "capped", "--method", "kalman", "--max-sd", limit, "--no-plots")
+    assert r.exit_code == 0, r.stderr
+    capped = formats.read(tmp_path / "capped" / "cmu_85_02_200.c3d").values
+    full = formats.read(tmp_path / "out" / "cmu_85_02_200.c3d").values
+    above = gaps & (sd > limit)
+    # C3D stores points, so a withheld coordinate takes its marker's other coordinates with it
+    withheld_points = above.reshape(len(sd), -1, 3).any(axis=2)
+    assert np.isnan(capped).reshape(len(sd), -1, 3).all(axis=2)[withheld_points].all()
+    kept = ~np.repeat(withheld_points, 3, axis=1)
+    np.testing.assert_array_equal(capped[kept], full[kept])
+    report = json.loads((tmp_path / "capped" / "report.json").read_text())
+    assert report["files"][0]["withheld"] == int(above.sum()) > 0 and "--max-sd" in report["files"][0]["note"]
+    assert not (tmp_path / "capped" / "cmu_85_02_200.png").exists()
+
+    r = invoke("repair", masked, "-o", tmp_path / "no", "--method", "interp", "--max-sd", "5")
+    assert r.exit_code == 2 and "posterior variances" in r.stderr and not (tmp_path / "no").exists()

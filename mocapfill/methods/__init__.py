@@ -60,6 +60,7 @@ class Method:
     version = 1          # bump when results change, so stored benchmark cells are recomputed
     reference = ""
     single_trial = False  # works on one trial at its native rate: repair skips segmenting/resampling
+    has_variance = False  # returns Completion.variance (posterior variances of the fills)
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)

@@ -182,6 +182,7 @@ class GPFactorModel(Method):
 
     prior_class = GPDSPrior
     version = 1
+    has_variance = True
 
     def __init__(self, n_factors: int = 64, n_inducing: int = 10, latent_dim: int = 1, max_iter: int = 100,
                  tol: float = 1e-5, n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3):

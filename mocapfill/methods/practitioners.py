@@ -250,6 +250,7 @@ class Kalman(Method):
     summary = "Low-dimensional Kalman smoothing in a PCA subspace of complete frames (Burke & Lasenby 2016)"
     reference = "Burke & Lasenby, J. Biomech. 49(9), 2016"
     single_trial = True
+    has_variance = True
 
     def __init__(self, tol: float = 0.0025, obs_noise: float = 1e-3):
         if not 0 < tol < 1:

@@ -128,6 +128,7 @@ class CPGibbs(Method):
     temporal = "ar1"      # "ar1" (random walk on z) or "lds"
     bayesian_rows = True  # Normal-Wishart rows, or spherical with point-estimated precisions
     version = 1
+    has_variance = True
 
     def __init__(self, n_factors: int = 64, n_samples: int = 2000, n_average: int = 500,
                  noise: str = "shared", a: float = 1e-3, b: float = 1e-3):
