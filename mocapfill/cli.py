@@ -185,9 +185,11 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 @click.option("--max-sd", type=float, default=None, metavar="X",
               help="Leave a value missing rather than write a fill whose posterior sd (data units) exceeds X.")
 @click.option("--no-plots", is_flag=True, help="Do not draw DIR/<stem>.png per file.")
+@click.option("--validate/--no-validate", default=True, show_default=True,
+              help="Hide ~3% of the observed values in gap-shaped segments and report the error on them.")
 @rate_option
 def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, seed, jobs, scheduler,
-           common_markers, per_file, skip_existing, max_sd, no_plots, rate):
+           common_markers, per_file, skip_existing, max_sd, no_plots, validate, rate):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
     from . import pipeline
     from .repair import RepairOptions, run
@@ -196,7 +198,8 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
     options = RepairOptions(method=method, params=tuple(parse_params(params)),
                             processing=pipeline.Processing(segment_seconds, overlap, length, fps),
                             seed=seed, rate=rate, common_markers=common_markers, per_file=per_file, jobs=jobs,
-                            skip_existing=skip_existing, scheduler=scheduler, max_sd=max_sd, plots=not no_plots)
+                            skip_existing=skip_existing, scheduler=scheduler, max_sd=max_sd, plots=not no_plots,
+                            validate=validate)
     if max_sd is not None and not max_sd > 0:
         raise UsageError("--max-sd must be positive")
     report = run(expand_paths(files), out_dir, options, progress=Progress("repair"))
@@ -206,8 +209,11 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
         sys.exit(EXIT_INPUT)
     for f in report["files"]:
         if f["status"] == "ok":
+            check = f.get("validation") or {}
+            estimate = (f", estimated RMSE {check['rmse']:.3g} {check['units']}".rstrip()
+                        if check.get("rmse") is not None else "")
             click.echo(f"{f['input']} -> {f['output']}: filled {f['filled']} values, {f['left_missing']} left missing"
-                       + (f" ({f['note']})" if f.get("note") else ""))
+                       + estimate + (f" ({f['note']})" if f.get("note") else ""))
         else:
             click.echo(f"mocapfill: {f['error']}", err=True)
     if report["failed"]:

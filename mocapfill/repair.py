@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import formats, methods, parallel, pipeline
+from . import formats, masking, methods, parallel, pipeline
 from .errors import MocapfillError, UsageError
 from .outputs import output_names, remove_stale_parts, write_json, write_text
 from .recording import Recording
@@ -33,6 +33,7 @@ class FileResult:
     withheld: int = 0  # fills left missing by --max-sd
     uncertainty: str | None = None  # DIR/<stem>.uncertainty.h5
     plot: str | None = None  # DIR/<stem>.png
+    validation: dict | None = None  # RMSE on observed values hidden from the fit (--validate)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,15 +50,48 @@ class RepairOptions:
     scheduler: str | None = None  # a Dask scheduler address
     max_sd: float | None = None  # leave a fill missing when its posterior sd (data units) exceeds this
     plots: bool = True  # DIR/<stem>.png per file
+    validate: bool = True  # hide a few percent of the observed values and report the error on them
+
+
+# --validate: a third of the markers (units_frac) lose a tenth of their frames (ratio) in
+# Algorithm-1 gaps per 2-second segment: about 3 % of the observed values, gap-shaped
+VALIDATION_RATIO, VALIDATION_UNITS, VALIDATION_SECONDS = 0.1, 0.3, 2.0
+
+
+def validation_mask(recording: Recording, rng: np.random.Generator) -> np.ndarray:
+    segment = int(round(VALIDATION_SECONDS * recording.rate)) if recording.rate else 240
+    return masking.removal_mask(recording.values, recording.unit_groups("marker"), VALIDATION_RATIO, rng,
+                                segment_frames=segment, units_frac=VALIDATION_UNITS)
 
 
 def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
     method = methods.get(options.method).from_params(dict(options.params))
-    values = [r.values for r in recordings]
+    hidden = [validation_mask(r, np.random.default_rng([seed, 7, k])) if options.validate
+              else np.zeros(r.values.shape, dtype=bool) for k, r in enumerate(recordings)]
+    values = [np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)]
     # a single-trial method (pmm, kalman, spline) sees each file whole, at its native rate
     processing = pipeline.Processing() if method.single_trial else options.processing
     filled = pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing)
-    return filled.values, filled.sd, pipeline.left_unfilled(filled)
+    checks = [_validation(r, f, h) if options.validate else None for r, f, h in zip(recordings, filled.values, hidden)]
+    # the hidden values are observed: the output keeps them exactly
+    out = [np.where(h, r.values, f) for r, f, h in zip(recordings, filled.values, hidden)]
+    sds = None if filled.sd is None else [np.where(h, 0.0, sd) for sd, h in zip(filled.sd, hidden)]
+    return out, sds, pipeline.left_unfilled(filled), checks
+
+
+def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) -> dict:
+    """RMSE of the fills of the hidden observed values, in data units, per file and per marker."""
+    errors = (filled - recording.values)[hidden]
+    done = errors[~np.isnan(errors)]
+    per_marker = {}
+    for name, cols in zip(_unit_names(recording), recording.unit_groups("marker")):
+        e = (filled[:, cols] - recording.values[:, cols])[hidden[:, cols]]
+        e = e[~np.isnan(e)]
+        if e.size:
+            per_marker[name] = round(float(np.sqrt(np.mean(e ** 2))), 6)
+    return {"rmse": round(float(np.sqrt(np.mean(done ** 2))), 6) if done.size else None,
+            "values": int(hidden.sum()), "filled": int(done.size), "units": recording.units,
+            "per_marker": per_marker}
 
 
 def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dict:
@@ -97,17 +131,20 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
     for g in [g for g in groups if set(g) <= done_before]:
         for p in g:
             _kept(recordings[p], targets[p], results[p])
+    # a group's seed comes from its place among all groups, so a resumed run (--skip-existing)
+    # fits the remaining files exactly as the uninterrupted run did
+    seeds = {tuple(g): options.seed + (i if per_file else 0) for i, g in enumerate(groups)}
     groups = [g for g in groups if not set(g) <= done_before]
-    tasks = [([recordings[p] for p in g], options, options.seed + (i if per_file else 0))
-             for i, g in enumerate(groups)]
+    tasks = [([recordings[p] for p in g], options, seeds[tuple(g)]) for g in groups]
     def write_group(index, outcome):  # as soon as a group is fitted, so a crash loses only what was running
         group = groups[index]
         if isinstance(outcome, MocapfillError):
             for p in group:
                 results[p].error = str(outcome)
             return
-        filled_values, sds, note = outcome
+        filled_values, sds, note, checks = outcome
         for k, (p, values) in enumerate(zip(group, filled_values)):
+            results[p].validation = checks[k]
             sd = sds[k] if sds is not None else None
             if sd is not None and options.max_sd is not None:
                 withhold = np.isnan(recordings[p].values) & (sd > options.max_sd)
@@ -138,6 +175,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         "seed": options.seed,
         "processing": dataclasses.asdict(options.processing),
         "max_sd": options.max_sd,
+        "validate": options.validate,
         "seconds": round(time.time() - started, 3),
         "files": [dataclasses.asdict(results[p]) for p in paths],
         "succeeded": sum(results[p].status == "ok" for p in paths),
@@ -294,8 +332,8 @@ def render_markdown(report: dict) -> str:
     lines = ["# mocapfill repair report", "",
              f"Method `{report['method']}`, seed {report['seed']}, {report['succeeded']} repaired, "
              f"{report['failed']} failed, {report['seconds']} s.", "",
-             "| input | output | frames | missing before | filled | left missing | status |",
-             "|---|---|---:|---:|---:|---:|---|"]
+             "| input | output | frames | missing before | filled | left missing | estimated RMSE | status |",
+             "|---|---|---:|---:|---:|---:|---:|---|"]
     for f in report["files"]:
         status = "ok" if f["status"] == "ok" else f"failed: {f['error']}"
         if f.get("note"):
@@ -303,8 +341,13 @@ def render_markdown(report: dict) -> str:
         if f.get("unfilled"):
             status += "; unfilled frames: " + ", ".join(f"{k} {v}" for k, v in f["unfilled"].items())
         out = Path(f["output"]).name if f["output"] else ""
+        check = f.get("validation") or {}
+        estimate = f"{check['rmse']:.3g} {check['units']}".strip() if check.get("rmse") is not None else ""
         lines.append(f"| {f['input']} | {out} | {f['frames']} | {f['missing_before']} | {f['filled']} | "
-                     f"{f['left_missing']} | {status} |")
+                     f"{f['left_missing']} | {estimate} | {status} |")
+    if any(f.get("validation") for f in report["files"]):
+        lines += ["", "Estimated RMSE: the error of the fills of about 3 % of the observed values, hidden from the "
+                  "fit in gap-shaped segments (`--validate`); per marker in report.json."]
     plots = [f for f in report["files"] if f.get("plot")]
     if plots:
         lines += ["", "## The most-repaired markers of each file", ""]

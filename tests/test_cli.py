@@ -255,3 +255,25 @@ def test_repair_writes_uncertainty_plots_and_honours_max_sd(tmp_path, copy_fixtu
 
     r = invoke("repair", masked, "-o", tmp_path / "no", "--method", "interp", "--max-sd", "5")
     assert r.exit_code == 2 and "posterior variances" in r.stderr and not (tmp_path / "no").exists()
+
+
+def test_repair_validate_estimates_the_error_without_changing_observed_values(tmp_path, copy_fixture):
+    """--validate (the default) hides about 3 % of the observed values in gap-shaped segments,
+    reports the RMSE of their fills per file and per marker in data units, and still writes every
+    observed value unchanged; the hidden values are chosen by the seed."""
+    src = copy_fixture("rolling_200.c3d")
+    rec = formats.read(src)
+    r = invoke("repair", src, "-o", tmp_path / "out", "--method", "interp")
+    assert r.exit_code == 0, r.stderr
+    assert "estimated RMSE" in r.output
+    out = formats.read(tmp_path / "out" / "rolling_200.c3d").values
+    observed = ~np.isnan(rec.values)
+    np.testing.assert_array_equal(out[observed], rec.values[observed].astype(np.float32))
+    check = json.loads((tmp_path / "out" / "report.json").read_text())["files"][0]["validation"]
+    assert 0.015 < check["values"] / observed.sum() < 0.05
+    assert check["units"] == "mm" and 0 < check["rmse"] < 100 and check["filled"] == check["values"]
+    per = np.array(list(check["per_marker"].values()))
+    assert len(per) >= 10 and per.min() <= check["rmse"] <= per.max()
+    assert "estimated RMSE" in (tmp_path / "out" / "report.md").read_text()
+    r = invoke("repair", src, "-o", tmp_path / "plain", "--method", "interp", "--no-validate")
+    assert json.loads((tmp_path / "plain" / "report.json").read_text())["files"][0]["validation"] is None

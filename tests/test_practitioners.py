@@ -149,12 +149,14 @@ def test_spline_exact_on_cubics_and_linear_at_the_ends():
 
 def test_single_trial_methods_repair_at_native_rate(tmp_path):
     """`repair --method pmm` ignores segmenting and resampling: the file is one sequence of its
-    own length, so the fill equals pmm on the raw frames."""
+    own length, so the fill equals pmm on the raw frames (without --validate, which hides some
+    observed values from the fit)."""
     from mocapfill.repair import RepairOptions, run
     rec, damaged = hdm_with_gap()
     formats.write(rec.with_values(damaged), tmp_path / "gap.c3d")
     report = run([str(tmp_path / "gap.c3d")], tmp_path / "out",
-                 RepairOptions(method="pmm", processing=pipeline.Processing(segment_seconds=0.5, fps=30)))
+                 RepairOptions(method="pmm", processing=pipeline.Processing(segment_seconds=0.5, fps=30),
+                               validate=False))
     assert report["files"][0]["status"] == "ok"
     out = formats.read(tmp_path / "out" / "gap.c3d").values
     direct, _ = pmm_fill(formats.read(tmp_path / "gap.c3d").values)
