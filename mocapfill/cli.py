@@ -210,7 +210,7 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
     for f in report["files"]:
         if f["status"] == "ok":
             check = f.get("validation") or {}
-            estimate = (f", estimated RMSE {check['rmse']:.3g} {check['units']}".rstrip()
+            estimate = (f", estimated RMSE {check['rmse']:.4g} {check['units']}".rstrip()
                         if check.get("rmse") is not None else "")
             click.echo(f"{f['input']} -> {f['output']}: filled {f['filled']} values, {f['left_missing']} left missing"
                        + estimate + (f" ({f['note']})" if f.get("note") else ""))

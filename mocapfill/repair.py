@@ -53,15 +53,34 @@ class RepairOptions:
     validate: bool = True  # hide a few percent of the observed values and report the error on them
 
 
-# --validate: a third of the markers (units_frac) lose a tenth of their frames (ratio) in
-# Algorithm-1 gaps per 2-second segment: about 3 % of the observed values, gap-shaped
-VALIDATION_RATIO, VALIDATION_UNITS, VALIDATION_SECONDS = 0.1, 0.3, 2.0
+# --validate hides about this fraction of the observed values, in gaps shaped like the file's own
+VALIDATION_FRACTION = 0.03
 
 
-def validation_mask(recording: Recording, rng: np.random.Generator) -> np.ndarray:
-    segment = int(round(VALIDATION_SECONDS * recording.rate)) if recording.rate else 240
-    return masking.removal_mask(recording.values, recording.unit_groups("marker"), VALIDATION_RATIO, rng,
-                                segment_frames=segment, units_frac=VALIDATION_UNITS)
+def validation_mask(recording: Recording, rng: np.random.Generator, fraction: float = VALIDATION_FRACTION) -> np.ndarray:
+    """Observed values to hide from the fit: gaps whose lengths are drawn from the file's own gaps
+    (runs of frames a marker is missing), each on a random marker at a random place (a quarter of
+    the trial at most), until `fraction` of the observed values are hidden. A file without gaps
+    gets 0.2-second gaps."""
+    missing = np.isnan(recording.values)
+    frames = len(missing)
+    groups = recording.unit_groups("marker")
+    lengths = []
+    for cols in groups:
+        run = np.diff(np.r_[0, missing[:, cols].any(axis=1).astype(np.int8), 0])
+        lengths += list(np.flatnonzero(run == -1) - np.flatnonzero(run == 1))
+    longest = max(1, frames // 4)
+    lengths = np.minimum(lengths, longest) if lengths else np.array([max(1, round(0.2 * (recording.rate or 100)))])
+    hidden = np.zeros(missing.shape, dtype=bool)
+    target = fraction * (~missing).sum()
+    for _ in range(200 + 20 * len(groups)):
+        if hidden.sum() >= target or frames < 2:
+            break
+        cols = groups[int(rng.integers(len(groups)))]
+        length = int(rng.choice(lengths))
+        start = int(rng.integers(0, frames - length + 1))
+        hidden[start:start + length, cols] = True
+    return hidden & ~missing
 
 
 def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
@@ -342,7 +361,7 @@ def render_markdown(report: dict) -> str:
             status += "; unfilled frames: " + ", ".join(f"{k} {v}" for k, v in f["unfilled"].items())
         out = Path(f["output"]).name if f["output"] else ""
         check = f.get("validation") or {}
-        estimate = f"{check['rmse']:.3g} {check['units']}".strip() if check.get("rmse") is not None else ""
+        estimate = f"{check['rmse']:.4g} {check['units']}".strip() if check.get("rmse") is not None else ""
         lines.append(f"| {f['input']} | {out} | {f['frames']} | {f['missing_before']} | {f['filled']} | "
                      f"{f['left_missing']} | {estimate} | {status} |")
     if any(f.get("validation") for f in report["files"]):

@@ -273,7 +273,7 @@ def test_repair_validate_estimates_the_error_without_changing_observed_values(tm
     assert 0.015 < check["values"] / observed.sum() < 0.05
     assert check["units"] == "mm" and 0 < check["rmse"] < 100 and check["filled"] == check["values"]
     per = np.array(list(check["per_marker"].values()))
-    assert len(per) >= 10 and per.min() <= check["rmse"] <= per.max()
+    assert len(per) >= 3 and per.min() <= check["rmse"] <= per.max()  # a few markers, gaps as long as the real ones
     assert "estimated RMSE" in (tmp_path / "out" / "report.md").read_text()
     r = invoke("repair", src, "-o", tmp_path / "plain", "--method", "interp", "--no-validate")
     assert json.loads((tmp_path / "plain" / "report.json").read_text())["files"][0]["validation"] is None
