@@ -109,12 +109,12 @@ def test_loading_conditionals_match_their_definitions(name, monkeypatch):
         D_[:, t * K:(t + 1) * K] = np.eye(K)
         D_[:, (t - 1) * K:t * K] = -np.eye(K)
         J += D_.T @ Lam @ D_
-    np.testing.assert_allclose(test_dense(diag[:, 0], off[0]), J, atol=1e-10)
+    np.testing.assert_allclose(dense_chain(diag[:, 0], off[0]), J, atol=1e-10)
     np.testing.assert_allclose(rhs[:, 0].ravel(), h, atol=1e-10)
 
 
-def test_dense(diag, off):
-    """The dense matrix of a chain given by its blocks (a helper, also checked on its own)."""
+def dense_chain(diag, off):
+    """The dense precision of a chain given by its blocks."""
     T, K, _ = diag.shape
     J = np.zeros((T * K, T * K))
     block = np.diag(off) if off.ndim == 1 else off
@@ -126,7 +126,6 @@ def test_dense(diag, off):
     return J
 
 
-test_dense.__test__ = False
 
 
 def test_lds_state_chain_matches_its_definition(monkeypatch):
@@ -156,7 +155,7 @@ def test_lds_state_chain_matches_its_definition(monkeypatch):
         if t:
             step = pick(t) - A @ pick(t - 1)
             J += step.T @ Lx @ step
-    np.testing.assert_allclose(test_dense(diag[:, 0], off[0]), J, atol=1e-10)
+    np.testing.assert_allclose(dense_chain(diag[:, 0], off[0]), J, atol=1e-10)
     np.testing.assert_allclose(rhs[:, 0].ravel(), h, atol=1e-10)
 
 
