@@ -18,7 +18,7 @@ decomposition, eq. 7.1: y_nti ~ N(sum_j w_nj g_ij z_tj, 1/beta_n).
 
 Conditionals (Appendix D), every one vectorised: all w_n (D.1-D.5), all g_i (D.16-D.20) and, for
 the LDS, all z_t (D.6-D.10) are batched Gaussian draws from their precisions; the Gram sums
-sum_obs beta (u o v)(u o v)^T are three masked BLAS products (`masked_grams`). The chains x_1..x_T
+sum_obs beta (u o v)(u o v)^T come from two BLAS products (`_sample_loadings`). The chains x_1..x_T
 (LDS) and z_1..z_T (AR1) are drawn jointly by forward-filtering backward-sampling
 (gaussian_chain.sample): the single-site conditionals of D.1.3 move one step at a time against
 strongly correlated neighbours and mix slowly (ERRATA).
