@@ -192,7 +192,7 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
            common_markers, per_file, skip_existing, max_sd, no_plots, validate, rate):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
     from . import pipeline
-    from .repair import RepairOptions, run
+    from .repair import RepairOptions, estimate_text, run
     if jobs < 1:
         raise UsageError("--jobs must be at least 1")
     options = RepairOptions(method=method, params=tuple(parse_params(params)),
@@ -209,9 +209,7 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
         sys.exit(EXIT_INPUT)
     for f in report["files"]:
         if f["status"] == "ok":
-            check = f.get("validation") or {}
-            estimate = (f", estimated RMSE {check['rmse']:.4g} {check['units']}".rstrip()
-                        if check.get("rmse") is not None else "")
+            estimate = f", estimated RMSE {estimate_text(f)}" if estimate_text(f) else ""
             click.echo(f"{f['input']} -> {f['output']}: filled {f['filled']} values, {f['left_missing']} left missing"
                        + estimate + (f" ({f['note']})" if f.get("note") else ""))
         else:

@@ -100,11 +100,12 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
 
 def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) -> dict:
     """RMSE of the fills of the hidden observed values, in data units, per file and per marker."""
-    errors = (filled - recording.values)[hidden]
+    diff = filled - recording.values
+    errors = diff[hidden]
     done = errors[~np.isnan(errors)]
     per_marker = {}
     for name, cols in zip(_unit_names(recording), recording.unit_groups("marker")):
-        e = (filled[:, cols] - recording.values[:, cols])[hidden[:, cols]]
+        e = diff[:, cols][hidden[:, cols]]
         e = e[~np.isnan(e)]
         if e.size:
             per_marker[name] = round(float(np.sqrt(np.mean(e ** 2))), 6)
@@ -173,10 +174,10 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
             write = p not in done_before
             # the side files first: an output that exists (--skip-existing) has its side files
             if sd is not None:
-                _write_side(targets[p], "uncertainty.h5", results[p], write,
+                _write_side(targets[p], "uncertainty.h5", results[p], "uncertainty", write,
                             lambda path, r=recordings[p], sd=sd: _save_uncertainty(r, sd, path))
             if options.plots:
-                _write_side(targets[p], "png", results[p], write,
+                _write_side(targets[p], "png", results[p], "plot", write,
                             lambda path, r=recordings[p], v=values, sd=sd: plot_repair(r, v, sd, path))
             _write_one(recordings[p], values, targets[p], results[p], write=write)
             if results[p].left_missing and note:
@@ -287,19 +288,26 @@ def _write_one(recording: Recording, values: np.ndarray, target: Path, result: F
         result.error = f"{target}: cannot be written ({exc.strerror})"
 
 
+def estimate_text(result: dict) -> str:
+    """The --validate estimate of a file's report entry, as printed ('12.3 mm'), or ''."""
+    check = result.get("validation") or {}
+    return f"{check['rmse']:.4g} {check['units']}".strip() if check.get("rmse") is not None else ""
+
+
 def side_path(target: Path, suffix: str) -> Path:
     """DIR/<stem>.<suffix> beside the repaired DIR/<stem>.<ext>."""
     return target.with_name(f"{target.stem}.{suffix}")
 
 
-def _write_side(target: Path, suffix: str, result: FileResult, write: bool, writer) -> None:
+def _write_side(target: Path, suffix: str, result: FileResult, field: str, write: bool, writer) -> None:
+    """Write DIR/<stem>.<suffix> atomically (unless kept from an earlier run) and name it in `field`."""
     path = side_path(target, suffix)
     try:
         if write:
             with formats.atomic_path(path) as tmp:
                 writer(tmp)
         if path.exists():
-            setattr(result, "uncertainty" if suffix.endswith("h5") else "plot", str(path))
+            setattr(result, field, str(path))
     except OSError as exc:
         result.error = f"{path}: cannot be written ({exc.strerror})"
 
@@ -360,8 +368,7 @@ def render_markdown(report: dict) -> str:
         if f.get("unfilled"):
             status += "; unfilled frames: " + ", ".join(f"{k} {v}" for k, v in f["unfilled"].items())
         out = Path(f["output"]).name if f["output"] else ""
-        check = f.get("validation") or {}
-        estimate = f"{check['rmse']:.4g} {check['units']}".strip() if check.get("rmse") is not None else ""
+        estimate = estimate_text(f)
         lines.append(f"| {f['input']} | {out} | {f['frames']} | {f['missing_before']} | {f['filled']} | "
                      f"{f['left_missing']} | {estimate} | {status} |")
     if any(f.get("validation") for f in report["files"]):

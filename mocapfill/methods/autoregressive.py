@@ -64,13 +64,8 @@ class AR1(GPFactorModel):
         s.OW2 = s.O.T @ W2
         s.Sf = s.F2 = None
         diag = s.beta * s.OW2.reshape(T, D, K, K)
-        # random-walk prior: lambda on the diagonal twice inside, once at t = T (the start term at t = 1)
-        weight = np.full(T, 2.0)
-        weight[-1] = 1.0
-        if T == 1:
-            weight[0] = 1.0
         idx = np.arange(K)
-        diag[:, :, idx, idx] += weight[:, None, None] * s.lam[None]
+        diag[:, :, idx, idx] += gaussian_chain.random_walk_weights(T)[:, None, None] * s.lam[None]
         rhs = (s.beta * (s.Y.T @ s.mw)).reshape(T, D, K)
         rhs[0] += s.lam * s.ng_mean
         mean, cov, cross, logdet = gaussian_chain.smooth(diag, -s.lam, rhs)

@@ -16,6 +16,15 @@ from __future__ import annotations
 import numpy as np
 
 
+def random_walk_weights(T: int) -> np.ndarray:
+    """The multiple of the step precision on each diagonal block J_tt of a random walk
+    x_1 ~ N(mu, 1/lambda), x_t ~ N(x_(t-1), 1/lambda): 2 (its own step and the next), 1 at t = T;
+    the coupling is J_(t,t+1) = -lambda."""
+    weight = np.full(T, 2.0)
+    weight[-1] = 1.0
+    return weight
+
+
 def _left(off, X):
     """off^T X for the coupling block (X [B, K] or [B, K, K])."""
     if off.ndim == 2:

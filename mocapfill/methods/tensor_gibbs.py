@@ -232,11 +232,7 @@ class CPGibbs(Method):
         # the random walk: J_tt = V_t + 2 Lambda (Lambda at t = T), J_(t,t+1) = -Lambda, h_1 += Lambda mu
         T, K = s.T, s.K
         Lam = s.Lam_z if self.bayesian_rows else s.lam_z * np.eye(K)
-        weight = np.full(T, 2.0)
-        weight[-1] = 1.0
-        if T == 1:
-            weight[0] = 1.0
-        diag = V + weight[:, None, None] * Lam[None]
+        diag = V + gaussian_chain.random_walk_weights(T)[:, None, None] * Lam[None]
         rhs = b.copy()
         rhs[0] += Lam @ s.mu_z
         s.Z = gaussian_chain.sample(diag[:, None], -Lam[None], rhs[:, None], rng)[:, 0]
