@@ -2,14 +2,16 @@
 `mocapfill repair --method M`, scored against the ground truth in data units (mm).
 
     python benchmarks/realistic_damage.py [--files A.c3d,B.c3d] [--methods pmm,interp] [--seeds 0,1,2]
-        [--ratio 0.5] [--units-frac 0.2] [--segment-seconds 2]
+        [--ratios 0.1,0.5] [--units-fracs 0.2,1.0] [--segment-seconds 2]
 
 Default damage: `mask --ratio 0.5 --units-frac 0.2 --segment-seconds 2` (a fifth of the markers
-lose half their frames, about 10 % of the data). Prints, per file and method, the RMSE over the
-removed coordinates (mean and std over the seeds), the share of them filled, and the wall time of
-the repair.
+lose half their frames, about 10 % of the data). Prints, per file, damage and method, the RMSE
+over the removed coordinates (mean and std over the seeds), the share of them filled, and the
+wall time of the repair. `default` is `mocapfill repair` with no --method, exactly as a user runs
+it (with --validate). The repairs write no plots.
 """
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -28,43 +30,51 @@ DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--files", default="HDM_bd_05-01_01_120.c3d,HDM_mm_01-02_03_120.c3d,85_02.c3d")
-    ap.add_argument("--methods", default="pmm,kalman,spline,interp")
+    ap.add_argument("--methods", default="default,pmm,kalman,spline,interp")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--ratio", type=float, default=0.5)
-    ap.add_argument("--units-frac", type=float, default=0.2)
+    ap.add_argument("--ratios", default="0.5")
+    ap.add_argument("--units-fracs", default="0.2")
     ap.add_argument("--segment-seconds", type=float, default=2.0)
     args = ap.parse_args()
     methods = args.methods.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
-    print(f"damage: mask --ratio {args.ratio} --units-frac {args.units_frac} --segment-seconds {args.segment_seconds}, "
-          f"seeds {seeds}")
-    print(f"{'file':<26} {'method':<8} {'RMSE mm':>14} {'filled':>8} {'seconds':>8}")
+    ratios = [float(r) for r in args.ratios.split(",")]
+    fracs = [float(f) for f in args.units_fracs.split(",")]
+    print(f"damage: mask --ratio R --units-frac F --segment-seconds {args.segment_seconds}, seeds {seeds}")
+    print(f"{'file':<26} {'R':>4} {'F':>4} {'method':<8} {'RMSE mm':>14} {'filled':>8} {'seconds':>8}")
     for name in args.files.split(","):
         src = DATA / name if not Path(name).exists() else Path(name)
-        results = {m: ([], [], []) for m in methods}
-        for seed in seeds:
-            with tempfile.TemporaryDirectory() as tmp:
-                tmp = Path(tmp)
-                options = MaskOptions(ratio=args.ratio, units_frac=args.units_frac,
-                                      segment_seconds=args.segment_seconds, seed=seed)
-                mask_run([str(src)], tmp / "masked", options)
-                masked = tmp / "masked" / src.name
-                truth, removed = read_truth(tmp / "masked" / (src.stem + ".truth.h5"))
-                for m in methods:
-                    started = time.perf_counter()
-                    repair_run([str(masked)], tmp / m, RepairOptions(method=m, seed=seed))
-                    seconds = time.perf_counter() - started
-                    out = formats.read(tmp / m / src.name).values
-                    err = (out - truth)[removed]
-                    done = np.isfinite(err)
-                    rmse = float(np.sqrt(np.mean(err[done] ** 2))) if done.any() else float("nan")
-                    results[m][0].append(rmse)
-                    results[m][1].append(done.mean())
-                    results[m][2].append(seconds)
-        for m in methods:
-            r, f, s = (np.array(v) for v in results[m])
-            rm = f"{np.nanmean(r):6.1f} ({np.nanstd(r):4.1f})" if np.isfinite(r).any() else "   n/a"
-            print(f"{name:<26} {m:<8} {rm:>14} {100 * f.mean():7.1f}% {s.mean():8.2f}")
+        for ratio in ratios:
+            for frac in fracs:
+                damage(src, ratio, frac, args.segment_seconds, methods, seeds)
+
+
+def damage(src, ratio, frac, segment_seconds, methods, seeds):
+    results = {m: ([], [], []) for m in methods}
+    for seed in seeds:
+        with tempfile.TemporaryDirectory() as tmp:
+            tmp = Path(tmp)
+            mask_run([str(src)], tmp / "masked", MaskOptions(ratio=ratio, units_frac=frac,
+                                                             segment_seconds=segment_seconds, seed=seed))
+            masked = tmp / "masked" / src.name
+            truth, removed = read_truth(tmp / "masked" / (src.stem + ".truth.h5"))
+            for m in methods:
+                options = RepairOptions(seed=seed, plots=False)
+                if m != "default":
+                    options = dataclasses.replace(options, method=m)
+                started = time.perf_counter()
+                repair_run([str(masked)], tmp / m, options)
+                seconds = time.perf_counter() - started
+                out = formats.read(tmp / m / src.name).values
+                err = (out - truth)[removed]
+                done = np.isfinite(err)
+                results[m][0].append(float(np.sqrt(np.mean(err[done] ** 2))) if done.any() else float("nan"))
+                results[m][1].append(done.mean())
+                results[m][2].append(seconds)
+    for m in methods:
+        r, f, s = (np.array(v) for v in results[m])
+        rm = f"{np.nanmean(r):6.1f} ({np.nanstd(r):4.1f})" if np.isfinite(r).any() else "   n/a"
+        print(f"{src.name:<26} {ratio:4.2f} {frac:4.2f} {m:<8} {rm:>14} {100 * f.mean():7.1f}% {s.mean():8.2f}", flush=True)
 
 
 if __name__ == "__main__":

@@ -100,7 +100,7 @@ def processing_options(f):
     f = click.option("--overlap", type=float, default=0.0, show_default=True,
                      help="Fraction of a segment shared with the next one (blended on the way back).")(f)
     f = click.option("--segment-seconds", type=float, default=None,
-                     help="Cut long trials into segments of this many seconds (default: one file, one sequence).")(f)
+                     help="Cut long trials into segments of this many seconds (benchmark default: one file, one sequence; repair default with a joint method: 2 s segments, overlap 0.5, 30 fps).")(f)
     return f
 
 
@@ -172,7 +172,7 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 @main.command()
 @click.argument("files", nargs=-1, required=True)
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output directory.")
-@click.option("--method", default="interp", show_default=True, help="A name from `mocapfill methods`.")
+@click.option("--method", default=None, help="A name from `mocapfill methods` (default: local).")
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE", help="A hyper-parameter of the method.")
 @processing_options
 @click.option("--seed", type=int, default=0, show_default=True)
@@ -192,11 +192,13 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
            common_markers, per_file, skip_existing, max_sd, no_plots, validate, rate):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
     from . import pipeline
-    from .repair import RepairOptions, estimate_text, run
+    from .repair import DEFAULT_METHOD, REPAIR_PROCESSING, RepairOptions, estimate_text, run
     if jobs < 1:
         raise UsageError("--jobs must be at least 1")
-    options = RepairOptions(method=method, params=tuple(parse_params(params)),
-                            processing=pipeline.Processing(segment_seconds, overlap, length, fps),
+    given = (segment_seconds, length, fps) != (None, None, None) or overlap != 0.0
+    options = RepairOptions(method=method or DEFAULT_METHOD, params=tuple(parse_params(params)),
+                            processing=pipeline.Processing(segment_seconds, overlap, length, fps) if given
+                            else REPAIR_PROCESSING,
                             seed=seed, rate=rate, common_markers=common_markers, per_file=per_file, jobs=jobs,
                             skip_existing=skip_existing, scheduler=scheduler, max_sd=max_sd, plots=not no_plots,
                             validate=validate)

@@ -34,13 +34,23 @@ class FileResult:
     uncertainty: str | None = None  # DIR/<stem>.uncertainty.h5
     plot: str | None = None  # DIR/<stem>.png
     validation: dict | None = None  # RMSE on observed values hidden from the fit (--validate)
+    group: int | None = None  # the files of one group (one marker set) are fitted jointly
+
+
+# how `repair` cuts trials for the joint (multi-sequence) methods unless told otherwise: 2-s
+# segments overlapping by half, resampled to 30 fps (the thesis's HDM05 rate), blended back
+REPAIR_PROCESSING = pipeline.Processing(segment_seconds=2.0, overlap=0.5, fps=30.0)
+
+# the default of `repair`: fills from each gap's surroundings at the native rate (methods/local.py);
+# on the shared trials it beats PredictMissingMarkers (README, "Repair accuracy")
+DEFAULT_METHOD = "local"
 
 
 @dataclasses.dataclass(frozen=True)
 class RepairOptions:
-    method: str = "interp"
+    method: str = DEFAULT_METHOD
     params: tuple = ()
-    processing: pipeline.Processing = pipeline.Processing()
+    processing: pipeline.Processing = dataclasses.field(default_factory=lambda: REPAIR_PROCESSING)
     seed: int = 0
     rate: float | None = None
     common_markers: bool = False
@@ -59,9 +69,11 @@ VALIDATION_FRACTION = 0.03
 
 def validation_mask(recording: Recording, rng: np.random.Generator, fraction: float = VALIDATION_FRACTION) -> np.ndarray:
     """Observed values to hide from the fit: gaps whose lengths are drawn from the file's own gaps
-    (runs of frames a marker is missing), each on a random marker at a random place (a quarter of
-    the trial at most), until `fraction` of the observed values are hidden. A file without gaps
-    gets 0.2-second gaps."""
+    (runs of frames a marker is missing), each at a random place (a quarter of the trial at most)
+    on a random marker among those that have gaps (the markers that get occluded, and the ones
+    whose fills the estimate is about; markers never missing stay whole, as methods that need
+    intact markers expect), until `fraction` of the observed values are hidden. A file without
+    gaps gets 0.2-second gaps on any marker."""
     missing = np.isnan(recording.values)
     frames = len(missing)
     groups = recording.unit_groups("marker")
@@ -69,6 +81,8 @@ def validation_mask(recording: Recording, rng: np.random.Generator, fraction: fl
     for cols in groups:
         run = np.diff(np.r_[0, missing[:, cols].any(axis=1).astype(np.int8), 0])
         lengths += list(np.flatnonzero(run == -1) - np.flatnonzero(run == 1))
+    gapped = [cols for cols in groups if missing[:, cols].any() and not missing[:, cols].all()]
+    groups = gapped or groups
     longest = max(1, frames // 4)
     lengths = np.minimum(lengths, longest) if lengths else np.array([max(1, round(0.2 * (recording.rate or 100)))])
     hidden = np.zeros(missing.shape, dtype=bool)
@@ -134,18 +148,22 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         except MocapfillError as exc:
             results[p].error = str(exc)
     readable = list(recordings)
-    if readable and not (options.per_file or methods.get(options.method).single_trial):  # joint fits share markers
-        _match(readable, recordings, results, options.common_markers)
-    readable = [p for p in readable if results[p].error is None]
-    per_file = options.per_file or methods.get(options.method).single_trial
-    if per_file:
-        for p in readable:
-            _check_observed([p], recordings, results)
-    else:
-        _check_observed(readable, recordings, results)
-    readable = [p for p in readable if results[p].error is None]
-
-    groups = [[p] for p in readable] if per_file else ([readable] if readable else [])
+    if options.per_file or methods.get(options.method).single_trial:
+        groups = [[p] for p in readable]
+    elif options.common_markers:  # one joint fit on the markers every file has
+        groups = [readable] if readable else []
+        _match(readable, recordings, results, common=True)
+    else:  # one joint fit per marker set: files with other markers are fitted on their own
+        groups = marker_set_groups(readable, recordings)
+        for g in groups:
+            _match(g, recordings, results, common=False)
+    for g in groups:
+        _check_observed([p for p in g if results[p].error is None], recordings, results)
+    groups = [[p for p in g if results[p].error is None] for g in groups]
+    groups = [g for g in groups if g]
+    for i, g in enumerate(groups):
+        for p in g:
+            results[p].group = i
     # a file fitted on its own whose output exists needs no fit; in a joint fit every file still
     # takes part (so the others get exactly the fill of an uninterrupted run), only the write is skipped
     for g in [g for g in groups if set(g) <= done_before]:
@@ -153,7 +171,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
             _kept(recordings[p], targets[p], results[p])
     # a group's seed comes from its place among all groups, so a resumed run (--skip-existing)
     # fits the remaining files exactly as the uninterrupted run did
-    seeds = {tuple(g): options.seed + (i if per_file else 0) for i, g in enumerate(groups)}
+    seeds = {tuple(g): options.seed + i for i, g in enumerate(groups)}
     groups = [g for g in groups if not set(g) <= done_before]
     tasks = [([recordings[p] for p in g], options, seeds[tuple(g)]) for g in groups]
     def write_group(index, outcome):  # as soon as a group is fitted, so a crash loses only what was running
@@ -205,6 +223,17 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         write_json(out_dir / "report.json", report)
         write_text(out_dir / "report.md", render_markdown(report))
     return report
+
+
+def marker_set_groups(paths: list[str], recordings: dict[str, Recording]) -> list[list[str]]:
+    """Files that share a marker set (names without a `Subject:` prefix, in any order; for BVH the
+    channel list), in order of first appearance: each group is fitted jointly and on its own."""
+    keys: dict = {}
+    for p in paths:
+        r = recordings[p]
+        key = (r.kind, frozenset(r.names)) if r.kind == "markers" else (r.kind, tuple(r.labels))
+        keys.setdefault(key, []).append(p)
+    return list(keys.values())
 
 
 def _match(readable, recordings, results, common):

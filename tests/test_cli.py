@@ -165,13 +165,29 @@ def test_never_writes_over_an_input(tmp_path, copy_fixture):
     assert digest(src) == before
 
 
-def test_marker_sets_must_match_unless_common(tmp_path):
-    r = invoke("repair", fixture("hdm_mm_200.c3d"), fixture("cmu_85_02_200.c3d"), "-o", tmp_path / "out")
-    assert r.exit_code == 1 and "marker set differs" in r.stderr and "--common-markers" in r.stderr
-    r = invoke("repair", fixture("hdm_mm_200.c3d"), fixture("cmu_85_02_200.c3d"), "-o", tmp_path / "out2",
-               "--common-markers")
+def test_files_are_grouped_by_marker_set(tmp_path):
+    """Files with other markers are fitted in their own group: each group's files come out as if
+    repaired alone (the group's seed is the run's seed plus its place)."""
+    rec = formats.read(fixture("rolling_200.c3d"))
+    damaged = rec.values.copy()
+    damaged[50:90, :12] = np.nan  # the copy misses four more markers for 40 frames
+    formats.write(rec.with_values(damaged), tmp_path / "again.c3d")
+    hdm, cmu, again = fixture("rolling_200.c3d"), fixture("cmu_85_02_200.c3d"), tmp_path / "again.c3d"
+    svt = ["--method", "svt", "--param", "max_iter=30", "--no-validate", "--no-plots"]
+    r = invoke("repair", hdm, cmu, again, "-o", tmp_path / "all", *svt)
     assert r.exit_code == 0, r.stderr
-    assert formats.read(tmp_path / "out2" / "cmu_85_02_200.c3d").channels == 123  # written whole
+    report = json.loads((tmp_path / "all" / "report.json").read_text())
+    assert [f["group"] for f in report["files"]] == [0, 1, 0]
+    assert invoke("repair", hdm, again, "-o", tmp_path / "g0", *svt).exit_code == 0
+    assert invoke("repair", cmu, "-o", tmp_path / "g1", "--seed", "1", *svt).exit_code == 0
+    for name, alone in [("rolling_200.c3d", "g0"), ("again.c3d", "g0"), ("cmu_85_02_200.c3d", "g1")]:
+        assert (tmp_path / "all" / name).read_bytes() == (tmp_path / alone / name).read_bytes()
+    # a joint fit of the two rolling files differs from fitting one alone (the grouping is real)
+    assert invoke("repair", hdm, "-o", tmp_path / "solo", *svt).exit_code == 0
+    assert (tmp_path / "solo" / "rolling_200.c3d").read_bytes() != (tmp_path / "g0" / "rolling_200.c3d").read_bytes()
+    r = invoke("repair", fixture("hdm_mm_200.c3d"), cmu, "-o", tmp_path / "common", "--common-markers", *svt)
+    assert r.exit_code == 0, r.stderr
+    assert formats.read(tmp_path / "common" / "cmu_85_02_200.c3d").channels == 123  # written whole
 
 
 def test_usage_errors(tmp_path):
@@ -181,7 +197,7 @@ def test_usage_errors(tmp_path):
     assert r.exit_code == 2 and "expected an integer" in r.stderr
     r = invoke("mask", fixture("rolling_200.c3d"), "-o", tmp_path / "o", "--ratio", "1.5")
     assert r.exit_code == 2 and "--ratio" in r.stderr
-    r = invoke("repair", fixture("gait-raw.csv"), "-o", tmp_path / "o", "--segment-seconds", "0.5")
+    r = invoke("repair", fixture("gait-raw.csv"), "-o", tmp_path / "o", "--method", "interp", "--segment-seconds", "0.5")
     assert r.exit_code == 2 and "--rate" in r.stderr
 
 

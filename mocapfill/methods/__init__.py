@@ -160,4 +160,4 @@ def names() -> list[str]:
 
 
 def _load_all():
-    from . import interpolation, lowrank, practitioners, gpfactor, sparseloadings, autoregressive, tensor_gibbs  # noqa: F401,I001  (registration order = listing order)
+    from . import interpolation, lowrank, practitioners, local, gpfactor, sparseloadings, autoregressive, tensor_gibbs  # noqa: F401,I001  (registration order = listing order)

@@ -97,6 +97,54 @@ def pca_reconstruct(D: np.ndarray, distances: np.ndarray, weight_scale: float, m
     return out
 
 
+def pmm_predictions(Xc: np.ndarray, marker_gaps: np.ndarray, weight_scale=200.0, mm_weight=0.02,
+                    distal_threshold=0.5, min_cum_sv=0.99, folds: np.ndarray | None = None) -> tuple[np.ndarray, list[int]]:
+    """PMM's local strategy (R2) on origin-centred frames Xc [frames, 3M]: for each gapped marker,
+    its reconstruction from its neighbourhood at every frame where that neighbourhood is observed
+    (NaN elsewhere). Returns the predictions [frames, 3M] and the markers that could not be
+    reconstructed.
+
+    At a marker's observed frames the PCA was trained on those very frames, so the prediction
+    there is in-sample and flatters the method. With `folds` (bool [frames]) every prediction is
+    out-of-sample instead: the marker's frames in one fold are hidden from the PCA that predicts
+    them (two fits per marker), as cross-validation needs."""
+    F, C = Xc.shape
+    M = C // 3
+    gapped = np.flatnonzero(marker_gaps.any(axis=0))
+    distances = marker_distances(Xc, gapped)
+    pred = np.full(Xc.shape, np.nan)
+    failed = []
+    for row, i in enumerate(gapped):
+        dist = distances[row]
+        distal = (dist > distal_threshold * np.mean(dist[np.isfinite(dist)])) & marker_gaps.any(axis=0)
+        distal[i] = False
+        gaps_i = marker_gaps[:, i]
+        overlapping = marker_gaps[gaps_i].any(axis=0)  # other gapped markers missing when i is
+        overlapping[i] = False
+        if (distal | overlapping).sum() >= M - 1:  # no neighbour is seen while i is missing
+            failed.append(i)
+            continue
+        drop = np.repeat(distal | overlapping, 3)
+        reduced = Xc.copy()
+        reduced[:, drop] = 0.0
+        own = np.arange(3 * i, 3 * i + 3)
+        rows = ~np.isnan(np.delete(reduced, own, axis=1)).any(axis=1)  # the neighbourhood is observed
+        try:
+            for hidden in ([None] if folds is None else [folds, ~folds]):
+                fit = reduced
+                if hidden is not None:  # predict this fold's frames from a PCA of the other fold's
+                    fit = reduced.copy()
+                    fit[np.ix_(hidden, own)] = np.nan
+                filled = pca_reconstruct(fit[rows], dist, weight_scale, mm_weight, min_cum_sv)
+                target = rows if hidden is None else rows & hidden
+                pred[np.ix_(np.flatnonzero(target), own)] = filled[hidden[rows] if hidden is not None else slice(None)][:, own]
+        except CannotFill:
+            pred[:, own] = np.nan
+            failed.append(i)
+            continue
+    return pred, failed
+
+
 def pmm_fill(X: np.ndarray, weight_scale=200.0, mm_weight=0.02, distal_threshold=0.5, min_cum_sv=0.99,
              strategy="local") -> tuple[np.ndarray, str | None]:
     """Fill X [frames, 3M] (data units). Returns the filled array (NaN where impossible) and the
@@ -114,40 +162,18 @@ def pmm_fill(X: np.ndarray, weight_scale=200.0, mm_weight=0.02, distal_threshold
     if intact.size == 0:
         return X, ("pmm fills nothing: every marker has a gap, so there is no complete frame and no "
                    "intact marker to define the moving origin (the method needs them)")
-    origin = X.reshape(F, M, 3)[:, intact].mean(axis=1)
-    Xc = X - np.tile(origin, M)
-    distances = marker_distances(Xc, gapped)
-    out = Xc.copy()
+    origin = np.tile(X.reshape(F, M, 3)[:, intact].mean(axis=1), M)
+    Xc = X - origin
     failed = []
     if strategy == "joint":  # R1: all gapped markers at once, weights from the nearest gapped marker
         try:
-            recon = pca_reconstruct(Xc, distances.min(axis=0), weight_scale, mm_weight, min_cum_sv)
-            out = np.where(np.isnan(Xc), recon, Xc)
+            distances = marker_distances(Xc, gapped)
+            out = pca_reconstruct(Xc, distances.min(axis=0), weight_scale, mm_weight, min_cum_sv)
         except CannotFill:
-            failed = list(gapped)
+            out, failed = Xc, list(gapped)
     else:  # R2: each gapped marker from its neighbourhood
-        for row, i in enumerate(gapped):
-            dist = distances[row]
-            distal = (dist > distal_threshold * np.mean(dist[np.isfinite(dist)])) & marker_gaps.any(axis=0)
-            distal[i] = False
-            gaps_i = marker_gaps[:, i]
-            overlapping = marker_gaps[gaps_i].any(axis=0)  # other gapped markers missing when i is
-            overlapping[i] = False
-            if (distal | overlapping).sum() >= M - 1:  # no neighbour is seen while i is missing
-                failed.append(i)
-                continue
-            drop = np.repeat(distal | overlapping, 3)
-            reduced = Xc.copy()
-            reduced[:, drop] = 0.0
-            rows = ~np.isnan(reduced).any(axis=1) | gaps_i
-            try:
-                filled = pca_reconstruct(reduced[rows], dist, weight_scale, mm_weight, min_cum_sv)
-            except CannotFill:
-                failed.append(i)
-                continue
-            frames = np.flatnonzero(rows)[gaps_i[rows]]
-            out[np.ix_(frames, np.arange(3 * i, 3 * i + 3))] = filled[gaps_i[rows]][:, 3 * i:3 * i + 3]
-    out = np.where(np.isnan(X), out + np.tile(origin, M), X)  # observed values exactly as given
+        out, failed = pmm_predictions(Xc, marker_gaps, weight_scale, mm_weight, distal_threshold, min_cum_sv)
+    out = np.where(np.isnan(X), out + origin, X)  # observed values exactly as given
     reason = None
     if failed:  # their gaps are still NaN in `out`
         reason = (f"pmm could not fill {len(failed)} of {gapped.size} gapped markers: no frame has every "

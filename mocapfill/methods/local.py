@@ -1,0 +1,304 @@
+"""Gap fills from the markers around a gap, at the trial's native rate: `local`, and the local
+refinement `repair` applies after a model's fill.
+
+Two predictors per gap (marker i missing on frames s..e-1):
+
+- **rigid**: the markers that move most rigidly with i (smallest spread of their distance to i)
+  and are observed throughout the gap and its two boundary frames define a moving frame (weighted
+  Procrustes/Kabsch of their positions against the first boundary frame). i's coordinates in
+  that frame, known at its observed frames, are interpolated across the gap and mapped back: a
+  rigid body fill that also follows the slow drift of a skin marker against its neighbours.
+- **pca**: PredictMissingMarkers' weighted PCA of the neighbourhood (practitioners.pmm_predictions,
+  a leave-one-out prediction at i's observed frames), plus the residual observed - predicted
+  interpolated across the gap.
+
+Both meet the observed data exactly at both ends of the gap (the interpolated correction is the
+exact residual at the boundary frames), so there is no step into or out of a fill. Each
+predictor's error is measured on pretend gaps of the same length in i's observed frames next to
+the real one (interpolating its correction across them costs nothing), and the fill is the
+inverse-mean-squared-error weighted mean of the predictors that apply; its standard deviation is
+that error, shaped as a bridge (0 at observed ends, largest mid-gap).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import Completion, Method, positive
+from .practitioners import Spline, pmm_predictions
+
+# pretend gaps used to score a predictor around each real gap (each side, nearest first)
+PRETEND_GAPS = 3
+
+
+@dataclasses.dataclass
+class LocalFill:
+    values: np.ndarray   # [frames, 3M] data units, NaN where no local predictor applied
+    sd: np.ndarray       # [frames, 3M] estimated error of each fill (0 where observed, NaN where unfilled)
+    gaps: int            # gaps found
+    covered: int         # gaps filled locally
+
+
+def gaps_of(missing: np.ndarray) -> list[tuple[int, int, int]]:
+    """(marker, start, stop) for every run of frames a marker is missing; missing [frames, M]."""
+    out = []
+    for i in np.flatnonzero(missing.any(axis=0)):
+        run = np.diff(np.r_[0, missing[:, i].astype(np.int8), 0])
+        out += [(int(i), int(s), int(e)) for s, e in zip(np.flatnonzero(run == 1), np.flatnonzero(run == -1))]
+    return out
+
+
+def distance_spread(P: np.ndarray, max_frames: int = 1000) -> np.ndarray:
+    """Standard deviation over time of the distance between every two markers [M, M] (inf when
+    never seen together): small for markers on one rigid segment."""
+    step = max(1, int(np.ceil(len(P) / max_frames)))
+    S = P[::step]
+    d = np.linalg.norm(S[:, :, None] - S[:, None], axis=3)
+    seen = np.isfinite(d)
+    count = seen.sum(axis=0)
+    mean = np.where(seen, d, 0.0).sum(axis=0) / np.maximum(count, 1)
+    var = np.where(seen, (d - mean) ** 2, 0.0).sum(axis=0) / np.maximum(count, 1)
+    return np.where(count >= 3, np.sqrt(var), np.inf)
+
+
+def weighted_kabsch(template: np.ndarray, clouds: np.ndarray, weights: np.ndarray):
+    """Rotations R [T, 3, 3] and centres c [T, 3] with clouds[t] ~ c[t] + R[t] (template - c0),
+    least squares with `weights` per point (template [k, 3], clouds [T, k, 3])."""
+    w = weights / weights.sum()
+    a = template - w @ template
+    centre = np.einsum("k,tkj->tj", w, clouds)
+    b = clouds - centre[:, None]
+    H = np.einsum("k,ki,tkj->tij", w, a, b)
+    U, _, Vt = np.linalg.svd(H)
+    flip = np.ones((len(clouds), 3))
+    flip[:, 2] = np.sign(np.linalg.det(U @ Vt))  # a rotation, never a reflection
+    R = np.einsum("tji,tj,tkj->tik", Vt, flip, U)
+    return R, centre
+
+
+def _bridge_fill(r: np.ndarray, s: int, e: int) -> np.ndarray:
+    """The correction across frames s..e-1: linear between r[s-1] and r[e] (held at a trial end)."""
+    frames = np.arange(s, e)
+    known = [k for k in (s - 1, e) if 0 <= k < len(r) and np.isfinite(r[k]).all()]
+    if len(known) == 2:
+        f = (frames - (s - 1)) / (e - s + 1)
+        return r[s - 1] + f[:, None] * (r[e] - r[s - 1])
+    return np.repeat(r[known[0]][None], e - s, axis=0)
+
+
+def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
+    """Mean squared error of _bridge_fill on gaps of the real gap's length placed in r's observed
+    frames near it (within `reach` frames), up to PRETEND_GAPS on each side; None if none fits."""
+    L = e - s
+    ok = np.isfinite(r).all(axis=1)
+    errors = []
+    for side in (-1, 1):
+        found = 0
+        a = s - 1 - L if side < 0 else e + 1
+        while found < PRETEND_GAPS and (s - a if side < 0 else a - e) <= reach and 1 <= a and a + L < len(r):
+            if ok[a - 1:a + L + 1].all():
+                errors.append(((_bridge_fill(r, a, a + L) - r[a:a + L]) ** 2).mean())
+                found += 1
+                a += side * L
+            else:
+                a += side * max(1, L // 4)
+    return float(np.mean(errors)) if errors else None
+
+
+def _rigid(P, seen, spread, i, s, e, reach, neighbours, power):
+    """Marker i's coordinates in the moving frame of its most rigid neighbours around the gap:
+    (fill [L, 3], those coordinates over the window [frames, 3] for scoring, the window's first
+    frame), or None when fewer than three neighbours are observed throughout the gap."""
+    F = len(P)
+    lo, hi = max(s - 1, 0), min(e, F - 1)
+    usable = seen[lo:hi + 1].all(axis=0) & np.isfinite(spread[i])
+    usable[i] = False
+    candidates = np.flatnonzero(usable)
+    if candidates.size < 3:
+        return None
+    chosen = candidates[np.argsort(spread[i, candidates], kind="stable")[:neighbours]]
+    weights = 1.0 / np.maximum(spread[i, chosen], 1e-3 * np.nanmedian(spread[np.isfinite(spread)]) + 1e-12) ** power
+    a, b = max(0, s - reach), min(F, e + reach)
+    window = np.arange(a, b)
+    frames = window[seen[window][:, chosen].all(axis=1)]
+    R, c = weighted_kabsch(P[lo, chosen], P[frames][:, chosen], weights)
+    local = np.full((b - a, 3), np.nan)  # R^T (x - c) at i's observed frames of the window
+    obs = seen[frames, i]
+    local[frames[obs] - a] = np.einsum("tji,tj->ti", R[obs], P[frames[obs], i] - c[obs])
+    if not np.isfinite(local).any():
+        return None
+    in_gap = (frames >= s) & (frames < e)
+    bridge = _bridge_fill(local, s - a, e - a)
+    return np.einsum("tij,tj->ti", R[in_gap], bridge) + c[in_gap], local, a
+
+
+def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
+               pca: bool = True, weighting: str = "marker", passes: int = 4) -> LocalFill:
+    """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
+
+    Where markers are missing at once (heavy damage), a gap may have no three neighbours
+    observed throughout it; later passes let the fills of earlier passes serve as neighbours
+    (on HDM_mm with every marker losing half its frames: 44 % of the gaps in the first pass,
+    all of them in the second). A gap still without neighbours gets the line across it."""
+    X = np.asarray(X, dtype=np.float64)
+    args = (neighbours, power, reach_factor, pca, weighting)
+    result = _local_pass(X, *args, line=False)
+    for k in range(passes):
+        last = k == passes - 1 or not np.isnan(result.values).any()
+        more = _local_pass(result.values, *args, line=last)
+        newly = np.isnan(result.values) & ~np.isnan(more.values)
+        result.sd = np.where(newly, more.sd, result.sd)
+        progress = newly.any()
+        result.values = more.values
+        if last or not progress and k:
+            break
+    done = ~np.isnan(result.values).reshape(len(X), -1, 3).any(axis=2)
+    result.covered = sum(bool(done[s:e, i].all()) for i, s, e in gaps_of(np.isnan(X).reshape(len(X), -1, 3).any(axis=2)))
+    return result
+
+
+def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> LocalFill:
+    """One pass of local_fill: the gaps of X with neighbours observed throughout (and, with
+    `line`, the line across every other gap)."""
+    X = np.asarray(X, dtype=np.float64)
+    F, C = X.shape
+    M = C // 3
+    P = X.reshape(F, M, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    out = X.copy()
+    sd = np.where(np.isnan(X), np.nan, 0.0)
+    gaps = gaps_of(~seen)
+    if not gaps:
+        return LocalFill(out, sd, 0, 0)
+    spread = distance_spread(P)
+    pca_pred = _pca_predictions(X, ~seen) if pca else None
+    # out-of-sample PCA predictions for the pretend gaps: alternating blocks of frames as two folds
+    pca_check = _pca_predictions(X, ~seen, folds=(np.arange(F) * 8 // F) % 2 == 0) if pca else None
+    found = []  # per gap: (marker, start, stop, {predictor: (fill, pretend-gap MSE or None)})
+    for i, s, e in gaps:
+        reach = int(reach_factor * (e - s)) + 2
+        options = {}
+        rigid = _rigid(P, seen, spread, i, s, e, reach, neighbours, power)
+        if rigid is not None:
+            fill, local, a = rigid
+            options["rigid"] = (fill, pretend_error(local, s - a, e - a, reach))
+        if pca_pred is not None:
+            pred = pca_pred[:, 3 * i:3 * i + 3]
+            a, b = max(0, s - reach), min(F, e + reach)
+            if np.isfinite(pred[s:e]).all():
+                r = P[a:b, i] - pred[a:b]  # NaN in the gap and where the neighbourhood is not seen
+                if np.isfinite(r).all(axis=1).any():
+                    check = P[a:b, i] - pca_check[a:b, 3 * i:3 * i + 3]
+                    options["pca"] = (pred[s:e] + _bridge_fill(r, s - a, e - a), pretend_error(check, s - a, e - a, reach))
+        # no neighbour-based predictor applies: the plain line across the gap (the same bridge on
+        # the positions themselves). Weighing it against the others by pretend-gap errors made
+        # the fills worse on the shared trials, so it is a fallback only.
+        a, b = max(0, s - reach), min(F, e + reach)
+        if line and not options and seen[:, i].any():
+            a, b = 0, F
+            raw = P[a:b, i]
+            options["line"] = (_bridge_fill(raw, s - a, e - a), pretend_error(raw, s - a, e - a, reach))
+        if options:
+            found.append((i, s, e, options))
+    # one gap's pretend gaps are few and noisy: a predictor's score for a gap is its mean pretend
+    # error over every gap of that marker (relative to the gap's own length, errors grow with it)
+    pooled: dict[tuple[int, str], list[float]] = {}
+    for i, s, e, options in found:
+        for name, (_, mse) in options.items():
+            if mse is not None:
+                pooled.setdefault((i, name), []).append(mse)
+    errors = []
+    for i, s, e, options in found:
+        names = list(options)
+        own = [options[n][1] for n in names]
+        pool = [np.mean(pooled[(i, n)]) if (i, n) in pooled else None for n in names]
+        score = pool if weighting == "marker" and all(m is not None for m in pool) else own
+        known = [m for m in score if m is not None]
+        if known:  # a predictor that could not be scored gets the worst score of the others
+            score = np.maximum([m if m is not None else max(known) for m in score], 1e-12)
+            w = (1.0 / score) / np.sum(1.0 / score)
+        else:
+            w = np.full(len(names), 1.0 / len(names))
+        out[s:e, 3 * i:3 * i + 3] = np.tensordot(w, np.stack([options[n][0] for n in names]), axes=1)
+        own_known = [m for m in own if m is not None]
+        errors.append(float(1.0 / np.sum(1.0 / np.maximum(own_known, 1e-12))) if own_known else None)
+    # the estimated error of each fill; a gap that allowed no pretend gap gets the median of the others
+    scored = [m for m in errors if m is not None]
+    fallback = float(np.median(scored)) if scored else np.nan
+    for (i, s, e, _), error in zip(found, errors):
+        sd[s:e, 3 * i:3 * i + 3] = np.sqrt((fallback if error is None else error) * _bridge_shape(s, e, F))[:, None]
+    return LocalFill(out, sd, len(gaps), len(found))
+
+
+def _bridge_shape(s: int, e: int, frames: int) -> np.ndarray:
+    """Relative error variance across a gap, mean 1: a Brownian bridge between two observed ends,
+    a growing walk at a trial end."""
+    k = np.arange(1, e - s + 1, dtype=float)
+    shape = k * (e - s + 1 - k) if (s > 0 and e < frames) else (k if s > 0 else k[::-1])
+    return shape / shape.mean()
+
+
+def robust_origin(P: np.ndarray, seen: np.ndarray, iterations: int = 5) -> np.ndarray:
+    """The centroid of all markers per frame, estimated from the observed ones: each marker's mean
+    offset from the centroid is learned and removed, so a missing marker does not move it."""
+    W = seen[..., None]
+    centre = np.where(W, P, 0.0).sum(axis=1) / np.maximum(seen.sum(axis=1), 1)[:, None]
+    for _ in range(iterations):
+        offset = np.where(W, P - centre[:, None], 0.0).sum(axis=0) / np.maximum(seen.sum(axis=0), 1)[:, None]
+        centre = np.where(W, P - offset[None], 0.0).sum(axis=1) / np.maximum(seen.sum(axis=1), 1)[:, None]
+    return centre
+
+
+def _pca_predictions(X: np.ndarray, marker_gaps: np.ndarray, folds: np.ndarray | None = None) -> np.ndarray:
+    F, C = X.shape
+    M = C // 3
+    P = X.reshape(F, M, 3)
+    intact = np.flatnonzero(~marker_gaps.any(axis=0))
+    # PMM's origin (the intact markers' mean), or a robust centroid when every marker has a gap
+    origin = P[:, intact].mean(axis=1) if intact.size else robust_origin(P, ~marker_gaps)
+    origin = np.where(np.isfinite(origin), origin, 0.0)
+    pred, _ = pmm_predictions(X - np.tile(origin, M), marker_gaps, folds=folds)
+    return pred + np.tile(origin, M)
+
+
+class Local(Method):
+    name = "local"
+    summary = ("Each gap from its surroundings: rigid-neighbour frame and weighted PCA, corrected to meet "
+               "the data at both ends, weighted by their errors on nearby pretend gaps")
+    reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
+    single_trial = True
+    has_variance = True
+
+    def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
+                 weighting: str = "marker"):
+        self.neighbours = positive("neighbours", neighbours, integer=True)
+        if self.neighbours < 3:
+            raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
+        self.power = float(power)
+        self.reach = positive("reach", reach)
+        self.pca = bool(pca)
+        if weighting not in ("marker", "gap"):
+            raise ValueError("weighting must be 'marker' (pretend-gap errors pooled over a marker's gaps) or 'gap'")
+        self.weighting = weighting
+
+    def _fit(self, Y, rng, context):
+        if context.kind != "markers" or Y.shape[2] % 3:
+            # BVH joint channels have no neighbouring markers: each channel's gaps get a PCHIP
+            # spline (monotone between samples, so no overshoot of an angle)
+            mean = Spline(kind="pchip").fit(Y, rng, context).mean
+            return Completion(mean=mean, info={"channels": "pchip spline per channel (no markers to use)"})
+        mean = Y.copy()
+        var = np.zeros_like(Y)
+        gaps = covered = 0
+        s = context.units_per_value
+        for n in range(len(Y)):
+            result = local_fill(context.to_data(Y[n]), self.neighbours, self.power, self.reach, self.pca, self.weighting)
+            mean[n] = context.from_data(result.values)
+            var[n] = np.where(np.isnan(result.sd), np.nan, (result.sd / s) ** 2)
+            gaps, covered = gaps + result.gaps, covered + result.covered
+        info = {"gaps": gaps, "covered": covered}
+        if covered < gaps:
+            info["unfilled"] = (f"local filled {covered} of {gaps} gaps: the others have fewer than three "
+                                f"neighbours observed throughout them and no PCA neighbourhood")
+        return Completion(mean=mean, variance=var, info=info)
