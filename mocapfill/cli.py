@@ -176,9 +176,10 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE", help="A hyper-parameter of the method.")
 @processing_options
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--jobs", type=int, default=1, show_default=True, help="Local processes (with --per-file).")
+@click.option("--jobs", type=int, default=1, show_default=True,
+              help="Local processes fitting groups (marker sets, or files with --per-file or a single-trial method).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Fit the files (with --per-file) on this Dask distributed scheduler.")
+              help="Fit the groups on this Dask distributed scheduler (pip install 'mocapfill[dask]').")
 @click.option("--common-markers", is_flag=True, help="Keep only the markers every file has.")
 @click.option("--per-file", is_flag=True, help="Fit each file on its own instead of all files jointly.")
 @click.option("--skip-existing", is_flag=True, help="Keep outputs an earlier (interrupted) run completed.")

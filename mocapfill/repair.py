@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import formats, masking, methods, parallel, pipeline
-from .errors import MocapfillError, UsageError
+from .errors import InputError, MocapfillError, UsageError
 from .outputs import output_names, remove_stale_parts, write_json, write_text
 from .recording import Recording
 
@@ -97,6 +97,60 @@ def validation_mask(recording: Recording, rng: np.random.Generator, fraction: fl
     return hidden & ~missing
 
 
+@dataclasses.dataclass(frozen=True)
+class Scan:
+    """What grouping needs to know about a file, without its values."""
+    kind: str
+    key: tuple           # the marker set (or BVH channel list)
+    units: tuple         # marker (or BVH joint) names
+    unobserved: tuple    # those never observed in the file
+
+    @classmethod
+    def of(cls, r: Recording) -> "Scan":
+        if r.kind == "markers" and len(set(r.names)) != len(r.names):
+            dup = sorted({n for n in r.names if r.names.count(n) > 1})
+            raise InputError(r.path, f"marker names repeat after removing the subject prefix: {', '.join(dup[:5])}")
+        key = (r.kind, frozenset(r.names)) if r.kind == "markers" else (r.kind, tuple(r.labels))
+        return cls(r.kind, key, tuple(_unit_names(r)), tuple(pipeline.unobserved_markers(r)))
+
+
+def repair_group(results: list[FileResult], targets: dict, keep: set, options: RepairOptions, seed: int) -> list[FileResult]:
+    """Read, fit and write one group of files (run in a worker): each output is written as soon
+    as the group is fitted, so a crash loses only the groups that were running."""
+    paths = [r.input for r in results]
+    recordings = [formats.read(p, rate=options.rate) for p in paths]
+    if len(recordings) > 1 or options.common_markers:
+        matched = pipeline.match_markers(recordings, common=options.common_markers)
+        recordings = [_restricted(full, sub) if options.common_markers and sub is not full else sub
+                      for full, sub in zip(recordings, matched)]
+    filled_values, sds, note, checks = _fit_group(recordings, options, seed)
+    out = []
+    for k, (p, r, values) in enumerate(zip(paths, recordings, filled_values)):
+        result = dataclasses.replace(results[k], validation=checks[k])
+        sd = sds[k] if sds is not None else None
+        if sd is not None and options.max_sd is not None:
+            withhold = np.isnan(r.values) & (sd > options.max_sd)
+            values = np.where(withhold, np.nan, values)
+            sd = np.where(withhold, np.nan, sd)
+            result.withheld = int(withhold.sum())
+        write = p not in keep
+        # the side files first: an output that exists (--skip-existing) has its side files
+        if sd is not None:
+            _write_side(targets[p], "uncertainty.h5", result, "uncertainty", write,
+                        lambda path, r=r, sd=sd: _save_uncertainty(r, sd, path))
+        if options.plots:
+            _write_side(targets[p], "png", result, "plot", write,
+                        lambda path, r=r, v=values, sd=sd: plot_repair(r, v, sd, path))
+        _write_one(r, values, targets[p], result, write=write)
+        if result.left_missing and note:
+            result.note = note
+        if result.withheld:
+            result.note = ((result.note + "; ") if result.note else "") + \
+                f"{result.withheld} values with a posterior sd above --max-sd {options.max_sd:g} left missing"
+        out.append(result)
+    return out
+
+
 def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
     method = methods.get(options.method).from_params(dict(options.params))
     hidden = [validation_mask(r, np.random.default_rng([seed, 7, k])) if options.validate
@@ -141,24 +195,24 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
     remove_stale_parts(out_dir)
     done_before = {p for p in paths if options.skip_existing and targets[p].exists()}
 
-    recordings: dict[str, Recording] = {}
+    # one pass over the files learns each one's marker set and the markers it never observes; the
+    # values are dropped again and each group reads its own files when it is fitted, so memory
+    # holds the groups being fitted, never the whole archive
+    scans: dict[str, Scan] = {}
     for p in paths:
         try:
-            recordings[p] = formats.read(p, rate=options.rate)
+            scans[p] = Scan.of(formats.read(p, rate=options.rate))
         except MocapfillError as exc:
             results[p].error = str(exc)
-    readable = list(recordings)
+    readable = list(scans)
     if options.per_file or methods.get(options.method).single_trial:
         groups = [[p] for p in readable]
     elif options.common_markers:  # one joint fit on the markers every file has
         groups = [readable] if readable else []
-        _match(readable, recordings, results, common=True)
     else:  # one joint fit per marker set: files with other markers are fitted on their own
-        groups = marker_set_groups(readable, recordings)
-        for g in groups:
-            _match(g, recordings, results, common=False)
+        groups = marker_set_groups(readable, scans)
     for g in groups:
-        _check_observed([p for p in g if results[p].error is None], recordings, results)
+        _check_observed(g, scans, results)
     groups = [[p for p in g if results[p].error is None] for g in groups]
     groups = [g for g in groups if g]
     for i, g in enumerate(groups):
@@ -168,43 +222,22 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
     # takes part (so the others get exactly the fill of an uninterrupted run), only the write is skipped
     for g in [g for g in groups if set(g) <= done_before]:
         for p in g:
-            _kept(recordings[p], targets[p], results[p])
+            _kept(p, targets[p], results[p], options.rate)
     # a group's seed comes from its place among all groups, so a resumed run (--skip-existing)
     # fits the remaining files exactly as the uninterrupted run did
     seeds = {tuple(g): options.seed + i for i, g in enumerate(groups)}
     groups = [g for g in groups if not set(g) <= done_before]
-    tasks = [([recordings[p] for p in g], options, seeds[tuple(g)]) for g in groups]
-    def write_group(index, outcome):  # as soon as a group is fitted, so a crash loses only what was running
-        group = groups[index]
-        if isinstance(outcome, MocapfillError):
-            for p in group:
-                results[p].error = str(outcome)
-            return
-        filled_values, sds, note, checks = outcome
-        for k, (p, values) in enumerate(zip(group, filled_values)):
-            results[p].validation = checks[k]
-            sd = sds[k] if sds is not None else None
-            if sd is not None and options.max_sd is not None:
-                withhold = np.isnan(recordings[p].values) & (sd > options.max_sd)
-                values = np.where(withhold, np.nan, values)
-                sd = np.where(withhold, np.nan, sd)
-                results[p].withheld = int(withhold.sum())
-            write = p not in done_before
-            # the side files first: an output that exists (--skip-existing) has its side files
-            if sd is not None:
-                _write_side(targets[p], "uncertainty.h5", results[p], "uncertainty", write,
-                            lambda path, r=recordings[p], sd=sd: _save_uncertainty(r, sd, path))
-            if options.plots:
-                _write_side(targets[p], "png", results[p], "plot", write,
-                            lambda path, r=recordings[p], v=values, sd=sd: plot_repair(r, v, sd, path))
-            _write_one(recordings[p], values, targets[p], results[p], write=write)
-            if results[p].left_missing and note:
-                results[p].note = note
-            if results[p].withheld:
-                results[p].note = ((results[p].note + "; ") if results[p].note else "") + \
-                    f"{results[p].withheld} values with a posterior sd above --max-sd {options.max_sd:g} left missing"
+    tasks = [([results[p] for p in g], {p: targets[p] for p in g}, {p for p in g if p in done_before},
+              options, seeds[tuple(g)]) for g in groups]
 
-    parallel.map_tasks(_fit_group, tasks, options.jobs, progress, on_result=write_group, scheduler=options.scheduler)
+    def collect(index, outcome):
+        for p in groups[index]:
+            if isinstance(outcome, MocapfillError):
+                results[p].error = str(outcome)
+            else:
+                results[p] = outcome[groups[index].index(p)]
+
+    parallel.map_tasks(repair_group, tasks, options.jobs, progress, on_result=collect, scheduler=options.scheduler)
 
     report = {
         "command": "repair",
@@ -225,34 +258,13 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
     return report
 
 
-def marker_set_groups(paths: list[str], recordings: dict[str, Recording]) -> list[list[str]]:
+def marker_set_groups(paths: list[str], scans: dict[str, Scan]) -> list[list[str]]:
     """Files that share a marker set (names without a `Subject:` prefix, in any order; for BVH the
     channel list), in order of first appearance: each group is fitted jointly and on its own."""
     keys: dict = {}
     for p in paths:
-        r = recordings[p]
-        key = (r.kind, frozenset(r.names)) if r.kind == "markers" else (r.kind, tuple(r.labels))
-        keys.setdefault(key, []).append(p)
+        keys.setdefault(scans[p].key, []).append(p)
     return list(keys.values())
-
-
-def _match(readable, recordings, results, common):
-    first = recordings[readable[0]]
-    if common:
-        try:
-            matched = pipeline.match_markers([recordings[p] for p in readable], common=True)
-        except MocapfillError as exc:
-            for p in readable:
-                results[p].error = str(exc)
-            return
-        for p, r in zip(readable, matched):
-            recordings[p] = _restricted(recordings[p], r)
-        return
-    for p in readable:
-        try:
-            recordings[p] = pipeline.match_markers([first, recordings[p]])[1]
-        except MocapfillError as exc:
-            results[p].error = str(exc)
 
 
 def _restricted(full: Recording, subset: Recording) -> Recording:
@@ -261,13 +273,13 @@ def _restricted(full: Recording, subset: Recording) -> Recording:
     return subset
 
 
-def _check_observed(readable, recordings, results):
+def _check_observed(group, scans, results):
+    """A marker no file of the group ever observes cannot be filled: those files fail."""
     seen_anywhere = set()
-    for p in readable:
-        r = recordings[p]
-        seen_anywhere |= set(_unit_names(r)) - set(pipeline.unobserved_markers(r))
-    for p in readable:
-        never = [m for m in pipeline.unobserved_markers(recordings[p]) if m not in seen_anywhere]
+    for p in group:
+        seen_anywhere |= set(scans[p].units) - set(scans[p].unobserved)
+    for p in group:
+        never = [m for m in scans[p].unobserved if m not in seen_anywhere]
         if never:
             results[p].error = (f"{p}: marker{'s' if len(never) > 1 else ''} {', '.join(never[:6])} "
                                 f"{'are' if len(never) > 1 else 'is'} never observed, so there is nothing to fill "
@@ -278,9 +290,10 @@ def _unit_names(r: Recording) -> list[str]:
     return r.names if r.kind == "markers" else list(dict.fromkeys(r.joint_of_channel or r.labels))
 
 
-def _kept(recording: Recording, target: Path, result: FileResult):
+def _kept(path: str, target: Path, result: FileResult, rate: float | None):
     """--skip-existing: report an output an earlier run completed (renames are atomic, so it is whole)."""
     try:
+        recording = formats.read(path, rate=rate)
         values = formats.read(target).values
         if values.shape != recording.values.shape:
             raise MocapfillError(f"{target}: exists but does not match {recording.path}; remove it or drop --skip-existing")

@@ -108,18 +108,27 @@ def test_dask_cluster_gives_the_same_cells_as_jobs_1(tmp_path):
                                   dashboard_address=None) as cluster:
         remote = run_cli(*args, "-o", tmp_path / "dask", "--scheduler", cluster.scheduler_address)
         assert remote.returncode == 0, remote.stderr
-        repaired = run_cli("repair", fixture("rolling_200.c3d"), fixture("gait-header.csv"), "--per-file",
+        # two marker sets: two groups, fitted on the cluster; and the default method, file by file
+        repaired = run_cli("repair", fixture("rolling_200.c3d"), fixture("gait-header.csv"),
                            "--method", "fpc", "--param", "max_iter=40", "-o", tmp_path / "rd",
                            "--scheduler", cluster.scheduler_address)
         assert repaired.returncode == 0, repaired.stderr
+        default = run_cli("repair", fixture("rolling_200.c3d"), fixture("gait-header.csv"), "--rate", "100",
+                          "-o", tmp_path / "dd", "--scheduler", cluster.scheduler_address)
+        assert default.returncode == 0, default.stderr
     a = pd.read_csv(tmp_path / "local" / "results.csv").drop(columns="seconds")
     b = pd.read_csv(tmp_path / "dask" / "results.csv").drop(columns="seconds")
     pd.testing.assert_frame_equal(a, b, check_exact=True)
-    here = run_cli("repair", fixture("rolling_200.c3d"), fixture("gait-header.csv"), "--per-file",
+    here = run_cli("repair", fixture("rolling_200.c3d"), fixture("gait-header.csv"),
                    "--method", "fpc", "--param", "max_iter=40", "-o", tmp_path / "rl")
     assert here.returncode == 0
+    here_default = run_cli("repair", fixture("rolling_200.c3d"), fixture("gait-header.csv"), "--rate", "100",
+                           "-o", tmp_path / "dl", "--jobs", "2")
+    assert here_default.returncode == 0
     for name in ("rolling_200.c3d", "gait-header.csv"):
         assert (tmp_path / "rd" / name).read_bytes() == (tmp_path / "rl" / name).read_bytes()
+    for name in ("rolling_200.c3d", "gait-header.csv", "rolling_200.uncertainty.h5", "gait-header.uncertainty.h5"):
+        assert (tmp_path / "dd" / name).read_bytes() == (tmp_path / "dl" / name).read_bytes()
 
 
 def test_scheduler_that_does_not_answer(tmp_path):

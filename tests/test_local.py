@@ -1,0 +1,123 @@
+"""The default repair method `local`: each piece checked against what it must do exactly, then
+against PredictMissingMarkers on a real excerpt with ground truth."""
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from mocapfill import formats
+from mocapfill.methods import local as L
+from mocapfill.methods.practitioners import pmm_fill, pmm_predictions
+
+from conftest import fixture
+
+
+def rigid_body_trial(frames=300, markers=8, seed=0):
+    """Markers fixed on one body that turns and travels: positions [frames, 3M]."""
+    rng = np.random.default_rng(seed)
+    body = rng.normal(0, 100, (markers, 3))
+    t = np.linspace(0, 3, frames)
+    R = Rotation.from_rotvec(np.c_[np.sin(t), 0.5 * t, np.cos(2 * t)]).as_matrix()
+    travel = np.c_[500 * t, 200 * np.sin(t), 1000 + 0 * t]
+    return (np.einsum("tij,mj->tmi", R, body) + travel[:, None]).reshape(frames, 3 * markers)
+
+
+def test_weighted_kabsch_recovers_rotations_and_centres():
+    rng = np.random.default_rng(1)
+    template = rng.normal(size=(5, 3))
+    R = Rotation.random(20, random_state=2).as_matrix()
+    shift = rng.normal(size=(20, 3))
+    w = rng.uniform(0.5, 2, 5)
+    centre0 = w @ template / w.sum()
+    clouds = np.einsum("tij,kj->tki", R, template - centre0) + shift[:, None]
+    R_hat, c_hat = L.weighted_kabsch(template, clouds, w)
+    assert np.allclose(R_hat, R, atol=1e-10) and np.allclose(c_hat, shift, atol=1e-10)
+    assert np.allclose(np.linalg.det(R_hat), 1.0)
+
+
+def test_a_rigid_body_is_filled_exactly_and_meets_the_data_at_both_ends():
+    truth = rigid_body_trial()
+    X = truth.copy()
+    X[100:160, 0:3] = np.nan   # one marker for 60 frames
+    X[10:40, 6:9] = np.nan     # another, earlier
+    result = L.local_fill(X)
+    assert np.abs(result.values - truth).max() < 1e-6
+    assert result.covered == result.gaps == 2
+    # the posterior sd is 0 where observed and positive across the gaps
+    assert (result.sd[~np.isnan(X)] == 0).all() and (result.sd[np.isnan(X)] >= 0).all()
+
+
+def test_fills_are_continuous_with_the_observed_ends():
+    """A skin marker drifts against its body: the fill still starts and ends on the data."""
+    truth = rigid_body_trial(seed=3)
+    drift = 15 * np.sin(np.linspace(0, 6, len(truth)))[:, None]
+    truth[:, 0:3] += drift
+    X = truth.copy()
+    X[120:200, 0:3] = np.nan
+    filled = L.local_fill(X).values[:, 0:3]
+    truth = truth[:, 0:3]
+    step = np.abs(np.diff(truth, axis=0)).max()
+    assert np.abs(filled[120] - truth[119]).max() <= 2 * step
+    assert np.abs(filled[199] - truth[200]).max() <= 2 * step
+    # the body's motion is followed in the local frame: far better than the line across the gap
+    line = np.linspace(truth[119], truth[200], 82)[1:-1]
+    assert np.sqrt(np.mean((filled[120:200] - truth[120:200]) ** 2)) < 0.2 * np.sqrt(np.mean((line - truth[120:200]) ** 2))
+
+
+def test_bridge_and_pretend_error():
+    r = np.c_[np.arange(50.0), 2 * np.arange(50.0), np.zeros(50)]
+    assert np.allclose(L._bridge_fill(r, 10, 20), r[10:20])   # linear residuals are bridged exactly
+    assert L.pretend_error(r, 20, 25, reach=30) == pytest.approx(0.0, abs=1e-20)
+    bumpy = r + np.where((np.arange(50) % 7 == 3)[:, None], 5.0, 0.0)
+    assert L.pretend_error(bumpy, 20, 25, reach=30) > 0
+    assert L.pretend_error(r[:3], 1, 2, reach=1) is None       # no room for a pretend gap
+
+
+def test_pca_folds_give_out_of_sample_predictions():
+    """With folds, a marker's prediction at a frame does not depend on its own value there."""
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    X = rec.values.copy()
+    F, M = len(X), X.shape[1] // 3
+    X[60:90, 0:3] = np.nan
+    gaps = np.isnan(X).reshape(F, M, 3).any(axis=2)
+    folds = (np.arange(F) * 8 // F) % 2 == 0
+    base, _ = pmm_predictions(X, gaps, folds=folds)
+    moved = X.copy()
+    moved[150, 0:3] += 50.0
+    again, _ = pmm_predictions(moved, gaps, folds=folds)
+    assert np.allclose(base[150, 0:3], again[150, 0:3])
+    in_sample, _ = pmm_predictions(moved, gaps)
+    assert not np.allclose(in_sample[150, 0:3], base[150, 0:3])  # without folds it does depend
+
+
+def test_heavy_damage_is_filled_completely_in_passes():
+    truth = rigid_body_trial(markers=10, seed=4)
+    rng = np.random.default_rng(5)
+    X = truth.copy()
+    for m in range(10):  # every marker misses a third of the trial somewhere
+        s = int(rng.integers(0, 200))
+        X[s:s + 100, 3 * m:3 * m + 3] = np.nan
+    first = L._local_pass(X, 6, 2.0, 3.0, True, "marker", line=False)
+    result = L.local_fill(X)
+    assert np.isnan(first.values).any() and not np.isnan(result.values).any()
+    assert result.covered == result.gaps
+    # the later passes use earlier fills as neighbours: still a rigid body, still nearly exact
+    assert np.sqrt(np.nanmean((result.values - truth) ** 2)) < 1.0
+
+
+def test_beats_predict_missing_markers_on_a_real_excerpt():
+    """HDM05 excerpt (200 frames, 44 markers): four markers lose 40-frame stretches while the
+    others are seen; both methods fill the same gaps, `local` must be clearly closer."""
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    truth = rec.values
+    X = truth.copy()
+    for m, s in [(3, 20), (11, 70), (25, 120), (40, 150)]:
+        X[s:s + 40, 3 * m:3 * m + 3] = np.nan
+    removed = np.isnan(X)
+    local = L.local_fill(X)
+    pmm, _ = pmm_fill(X)
+    rmse_local = np.sqrt(np.mean((local.values - truth)[removed] ** 2))
+    rmse_pmm = np.sqrt(np.mean((pmm - truth)[removed] ** 2))
+    assert rmse_local < 0.8 * rmse_pmm, (rmse_local, rmse_pmm)
+    # the estimated error is of the right size: within a factor 4 of the true RMSE
+    sd = np.sqrt(np.mean(local.sd[removed] ** 2))
+    assert rmse_local / 4 < sd < 4 * rmse_local, (sd, rmse_local)
