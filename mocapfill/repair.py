@@ -114,20 +114,25 @@ class Scan:
         return cls(r.kind, key, tuple(_unit_names(r)), tuple(pipeline.unobserved_markers(r)))
 
 
-def repair_group(results: list[FileResult], targets: dict, keep: set, options: RepairOptions, seed: int) -> list[FileResult]:
+def repair_group(results: list[FileResult], targets: dict, keep: set, options: RepairOptions, seed: int,
+                 donors: dict | None = None) -> list[FileResult]:
     """Read, fit and write one group of files (run in a worker): each output is written as soon
-    as the group is fitted, so a crash loses only the groups that were running."""
+    as the group is fitted, so a crash loses only the groups that were running. `donors` names,
+    per file, the other files of its marker set that observe a marker it never does."""
     paths = [r.input for r in results]
     recordings = [formats.read(p, rate=options.rate) for p in paths]
     if len(recordings) > 1 or options.common_markers:
         matched = pipeline.match_markers(recordings, common=options.common_markers)
         recordings = [_restricted(full, sub) if options.common_markers and sub is not full else sub
                       for full, sub in zip(recordings, matched)]
-    filled_values, sds, note, checks = _fit_group(recordings, options, seed)
+    filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed)
     out = []
     for k, (p, r, values) in enumerate(zip(paths, recordings, filled_values)):
         result = dataclasses.replace(results[k], validation=checks[k])
         sd = sds[k] if sds is not None else None
+        if absent:
+            values, sd, said = _from_donors(r, values, sd, absent, (donors or {}).get(p, {}), options.rate)
+            result.note = said
         if sd is not None and options.max_sd is not None:
             withhold = np.isnan(r.values) & (sd > options.max_sd)
             values = np.where(withhold, np.nan, values)
@@ -143,11 +148,80 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
                         lambda path, r=r, v=values, sd=sd: plot_repair(r, v, sd, path))
         _write_one(r, values, targets[p], result, write=write)
         if result.left_missing and note:
-            result.note = note
+            result.note = "; ".join(x for x in (result.note, note) if x)
         if result.withheld:
             result.note = ((result.note + "; ") if result.note else "") + \
                 f"{result.withheld} values with a posterior sd above --max-sd {options.max_sd:g} left missing"
         out.append(result)
+    return out
+
+
+def _fit_observed(recordings: list[Recording], options: RepairOptions, seed: int):
+    """_fit_group without the markers no file of the group observes (they come back as NaN, and
+    their names are returned: `repair_group` fills them from donors or reports them)."""
+    if recordings[0].kind != "markers":
+        return (*_fit_group(recordings, options, seed), [])
+    seen = set()
+    for r in recordings:
+        seen |= set(r.names) - set(pipeline.unobserved_markers(r))
+    names = recordings[0].names
+    absent = [n for n in names if n not in seen]
+    if not absent:
+        return (*_fit_group(recordings, options, seed), [])
+    present = [n for n in names if n in seen]
+    cols = np.concatenate([np.arange(3 * i, 3 * i + 3) for i, n in enumerate(names) if n in seen])
+    values, sds, note, checks = _fit_group([r.select_markers(present) for r in recordings], options, seed)
+
+    def expand(arrays):
+        out = []
+        for r, a in zip(recordings, arrays):
+            full = np.full(r.values.shape, np.nan)
+            full[:, cols] = a
+            out.append(full)
+        return out
+    return expand(values), (None if sds is None else expand(sds)), note, checks, absent
+
+
+def _from_donors(r: Recording, values, sd, absent: list[str], donors: dict, rate):
+    """Fill the markers `r` never observes from other trials of its marker set (a rigid template
+    on their most rigid neighbours, methods/local.template_fill). Returns values, sd, and a note."""
+    from .methods.local import template_fill
+    filled, missing = [], []
+    for name in absent:
+        i = r.names.index(name)
+        placed = None
+        if donors.get(name):
+            donor_values = [formats.read(d, rate=rate).select_markers(r.names).values for d in donors[name]]
+            placed = template_fill(values, i, donor_values)
+        if placed is None:
+            missing.append(name)
+            continue
+        values = values.copy()
+        values[:, 3 * i:3 * i + 3] = placed[0]
+        if sd is not None:
+            sd = sd.copy()
+            sd[:, 3 * i:3 * i + 3] = placed[1]
+        filled.append(name)
+    said = []
+    if filled:
+        said.append(f"never observed here, placed from other trials of this marker set: {', '.join(filled)}")
+    if missing:
+        said.append(f"never observed here nor by the other trials of this marker set, left missing: {', '.join(missing)}")
+    return values, sd, "; ".join(said)
+
+
+# donors read for one never-observed marker: enough to average its place over many poses
+MAX_DONORS = 3
+
+
+def _donors(sets: list[list[str]], scans: dict) -> dict:
+    """Per file, per marker it never observes: up to MAX_DONORS files of its marker set that do."""
+    out = {}
+    for group in sets:
+        for p in group:
+            for name in scans[p].unobserved:
+                found = [q for q in group if q != p and name not in scans[q].unobserved][:MAX_DONORS]
+                out.setdefault(p, {})[name] = found
     return out
 
 
@@ -211,8 +285,10 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         groups = [readable] if readable else []
     else:  # one joint fit per marker set: files with other markers are fitted on their own
         groups = marker_set_groups(readable, scans)
-    for g in groups:
-        _check_observed(g, scans, results)
+    for g in groups:  # BVH channels never observed fail; markers are handled in the fit
+        _check_observed([p for p in g if scans[p].kind != "markers"], scans, results)
+    # a marker a file never observes is filled from the files of its marker set that do
+    donors = _donors(marker_set_groups(readable, scans), scans)
     groups = [[p for p in g if results[p].error is None] for g in groups]
     groups = [g for g in groups if g]
     for i, g in enumerate(groups):
@@ -228,7 +304,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
     seeds = {tuple(g): options.seed + i for i, g in enumerate(groups)}
     groups = [g for g in groups if not set(g) <= done_before]
     tasks = [([results[p] for p in g], {p: targets[p] for p in g}, {p for p in g if p in done_before},
-              options, seeds[tuple(g)]) for g in groups]
+              options, seeds[tuple(g)], {p: donors.get(p, {}) for p in g}) for g in groups]
 
     def collect(index, outcome):
         for p in groups[index]:

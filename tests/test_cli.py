@@ -105,18 +105,13 @@ def _bad_inputs(tmp_path):
     (tmp_path / "broken.bvh").write_text(fixture("mocapbank_120.bvh").read_text().replace("}", "", 3))
     (tmp_path / "empty.c3d").write_bytes(b"")
     rec = formats.read(fixture("gait-header.csv"))
-    never = rec.values.copy()
-    never[:, 0:3] = np.nan
-    formats.write(rec.with_values(never), tmp_path / "never.csv")
     (tmp_path / "folder.c3d").mkdir()
-    return ["truncated.c3d", "corrupt.c3d", "text.csv", "ragged.csv", "broken.bvh", "empty.c3d", "never.csv", "folder.c3d"]
+    return ["truncated.c3d", "corrupt.c3d", "text.csv", "ragged.csv", "broken.bvh", "empty.c3d", "folder.c3d"]
 
 
 def test_each_bad_input_exits_2_with_one_line_and_no_output(tmp_path):
     for name in _bad_inputs(tmp_path):
         for command in (["repair"], ["mask", "--ratio", "0.5"]):
-            if command[0] == "mask" and name == "never.csv":
-                continue  # a never-observed marker is fine to damage further
             out_dir = tmp_path / f"out-{name}-{command[0]}"
             r = invoke(*command, tmp_path / name, "-o", out_dir)
             assert r.exit_code == 2, (name, command, r.output, r.stderr)
@@ -293,3 +288,45 @@ def test_repair_validate_estimates_the_error_without_changing_observed_values(tm
     assert "estimated RMSE" in (tmp_path / "out" / "report.md").read_text()
     r = invoke("repair", src, "-o", tmp_path / "plain", "--method", "interp", "--no-validate")
     assert json.loads((tmp_path / "plain" / "report.json").read_text())["files"][0]["validation"] is None
+
+
+def test_hard_cases_a_marker_never_seen_an_empty_frame_a_short_trial_one_file(tmp_path):
+    """A marker one trial never observes is placed from the other trials of its marker set (or
+    left missing and reported when none observes it); a frame with nothing observed, a trial
+    shorter than one segment and a file alone are repaired like any other."""
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    truth = rec.values
+    lost = truth.copy()
+    lost[:, 0:3] = np.nan          # marker 0 never observed in this trial
+    lost[100] = np.nan             # a frame where every marker is missing
+    lost[60:90, 30:33] = np.nan    # and an ordinary gap
+    formats.write(rec.with_values(lost), tmp_path / "lost.c3d")
+    formats.write(rec.with_values(truth[::-1].copy()), tmp_path / "donor.c3d")  # other poses, marker 0 seen
+    for method in ("local", "svt"):
+        out = tmp_path / f"out-{method}"
+        r = invoke("repair", tmp_path / "lost.c3d", tmp_path / "donor.c3d", "-o", out, "--method", method, "--no-plots")
+        assert r.exit_code == 0, r.stderr
+        filled = formats.read(out / "lost.c3d").values
+        assert not np.isnan(filled).any()
+        # placed from the donor to within a few centimetres (the true positions are known)
+        err = np.sqrt(np.mean((filled[:, 0:3] - truth[:, 0:3]) ** 2))
+        assert err < 30.0, (method, err)
+        report = json.loads((out / "report.json").read_text())
+        if method == "local":
+            assert "placed from other trials" in report["files"][0]["note"]
+    # alone, nobody observes marker 0: it stays missing, is reported, and the rest is repaired
+    r = invoke("repair", tmp_path / "lost.c3d", "-o", tmp_path / "alone", "--no-plots")
+    assert r.exit_code == 0, r.stderr
+    alone = formats.read(tmp_path / "alone" / "lost.c3d").values
+    assert np.isnan(alone[:, 0:3]).all() and not np.isnan(alone[:, 3:]).any()
+    report = json.loads((tmp_path / "alone" / "report.json").read_text())
+    assert "left missing: " in report["files"][0]["note"] and report["files"][0]["unfilled"]
+    # a trial shorter than one 2-s segment (rolling_200: 1.1 s at 175 Hz, real gaps), fitted alone
+    # by the default and by a segmenting method: everything observed somewhere in it is filled
+    src = formats.read(fixture("rolling_200.c3d"))
+    never = np.isnan(src.values).all(axis=0)
+    for method in ("local", "fpc"):
+        r = invoke("repair", fixture("rolling_200.c3d"), "-o", tmp_path / f"short-{method}", "--method", method)
+        assert r.exit_code == 0, r.stderr
+        out = formats.read(tmp_path / f"short-{method}" / "rolling_200.c3d").values
+        assert not np.isnan(out[:, ~never]).any() and np.isnan(out[:, never]).all()

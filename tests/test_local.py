@@ -121,3 +121,30 @@ def test_beats_predict_missing_markers_on_a_real_excerpt():
     # the estimated error is of the right size: within a factor 4 of the true RMSE
     sd = np.sqrt(np.mean(local.sd[removed] ** 2))
     assert rmse_local / 4 < sd < 4 * rmse_local, (sd, rmse_local)
+
+
+def test_a_frame_where_every_marker_is_missing():
+    truth = rigid_body_trial(seed=6)
+    X = truth.copy()
+    X[150] = np.nan              # nothing seen in one frame
+    X[140:170, 0:3] = np.nan     # and a marker's gap around it
+    result = L.local_fill(X)
+    assert not np.isnan(result.values).any()
+    step = np.abs(np.diff(truth, axis=0)).max()
+    assert np.abs(result.values[150] - truth[150]).max() < 2 * step   # the line between its neighbours
+    others = np.ones(len(X), bool)
+    others[150] = False
+    assert np.abs(result.values[others] - truth[others]).max() < 1e-6    # the marker's gap still exact
+
+
+def test_template_fill_places_a_never_seen_marker_from_other_trials():
+    """The same rigid body in two trials: a marker the target never sees is placed exactly."""
+    donor = rigid_body_trial(seed=7)
+    target_truth = rigid_body_trial(seed=7, frames=200)[::-1].copy()  # other poses of the same body
+    X = target_truth.copy()
+    X[:, 6:9] = np.nan
+    X[50:60, 0:3] = np.nan  # a neighbour with a gap of its own
+    placed, sd = L.template_fill(X, 2, [donor])
+    assert np.abs(placed - target_truth[:, 6:9])[np.r_[0:50, 60:200]].max() < 1e-6
+    assert (sd < 1e-6).all()
+    assert L.template_fill(X, 2, [np.full_like(donor, np.nan)]) is None

@@ -30,6 +30,7 @@ from .practitioners import Spline, pmm_predictions
 
 # pretend gaps used to score a predictor around each real gap (each side, nearest first)
 PRETEND_GAPS = 3
+SHARPNESS = 1.0
 
 
 @dataclasses.dataclass
@@ -77,14 +78,21 @@ def weighted_kabsch(template: np.ndarray, clouds: np.ndarray, weights: np.ndarra
     return R, centre
 
 
-def _bridge_fill(r: np.ndarray, s: int, e: int) -> np.ndarray:
-    """The correction across frames s..e-1: linear between r[s-1] and r[e] (held at a trial end)."""
+def _bridge_fill(r: np.ndarray, s: int, e: int) -> np.ndarray | None:
+    """The correction across frames s..e-1: linear between the last known r before the gap and the
+    first after it (r[s-1] and r[e] when known, so the fill meets the data), held at a trial end;
+    None when r is known on neither side."""
+    ok = np.isfinite(r).all(axis=1)
+    before = np.flatnonzero(ok[:s])
+    after = np.flatnonzero(ok[e:]) + e
     frames = np.arange(s, e)
-    known = [k for k in (s - 1, e) if 0 <= k < len(r) and np.isfinite(r[k]).all()]
-    if len(known) == 2:
-        f = (frames - (s - 1)) / (e - s + 1)
-        return r[s - 1] + f[:, None] * (r[e] - r[s - 1])
-    return np.repeat(r[known[0]][None], e - s, axis=0)
+    if before.size and after.size:
+        b, a = before[-1], after[0]
+        f = (frames - b) / (a - b)
+        return r[b] + f[:, None] * (r[a] - r[b])
+    if before.size or after.size:
+        return np.repeat(r[before[-1] if before.size else after[0]][None], e - s, axis=0)
+    return None
 
 
 def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
@@ -142,6 +150,22 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     (on HDM_mm with every marker losing half its frames: 44 % of the gaps in the first pass,
     all of them in the second). A gap still without neighbours gets the line across it."""
     X = np.asarray(X, dtype=np.float64)
+    empty = np.isnan(X).all(axis=1)
+    if empty.any() and not empty.all():
+        # frames where nothing is seen carry no neighbours: fill the others, then each coordinate
+        # of an empty frame by the line between the frames around it
+        inner = local_fill(X[~empty], neighbours, power, reach_factor, pca, weighting, passes)
+        values = np.full(X.shape, np.nan)
+        values[~empty] = inner.values
+        sd = np.full(X.shape, np.nan)
+        sd[~empty] = inner.sd
+        frames, kept = np.arange(len(X)), np.flatnonzero(~empty)
+        for c in range(X.shape[1]):
+            ok = kept[np.isfinite(values[kept, c])]
+            if ok.size:
+                values[empty, c] = np.interp(frames[empty], ok, values[ok, c])
+                sd[empty, c] = np.interp(frames[empty], ok, sd[ok, c])
+        return LocalFill(values, sd, *_gap_counts(X, values))
     args = (neighbours, power, reach_factor, pca, weighting)
     result = _local_pass(X, *args, line=False)
     for k in range(passes):
@@ -153,9 +177,15 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
         result.values = more.values
         if last or not progress and k:
             break
-    done = ~np.isnan(result.values).reshape(len(X), -1, 3).any(axis=2)
-    result.covered = sum(bool(done[s:e, i].all()) for i, s, e in gaps_of(np.isnan(X).reshape(len(X), -1, 3).any(axis=2)))
+    result.gaps, result.covered = _gap_counts(X, result.values)
     return result
+
+
+def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
+    """How many gaps X has and how many of them `values` fills completely."""
+    gaps = gaps_of(np.isnan(X).reshape(len(X), -1, 3).any(axis=2))
+    done = ~np.isnan(values).reshape(len(X), -1, 3).any(axis=2)
+    return len(gaps), sum(bool(done[s:e, i].all()) for i, s, e in gaps)
 
 
 def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> LocalFill:
@@ -188,9 +218,10 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> Loc
             a, b = max(0, s - reach), min(F, e + reach)
             if np.isfinite(pred[s:e]).all():
                 r = P[a:b, i] - pred[a:b]  # NaN in the gap and where the neighbourhood is not seen
-                if np.isfinite(r).all(axis=1).any():
+                correction = _bridge_fill(r, s - a, e - a)
+                if correction is not None:
                     check = P[a:b, i] - pca_check[a:b, 3 * i:3 * i + 3]
-                    options["pca"] = (pred[s:e] + _bridge_fill(r, s - a, e - a), pretend_error(check, s - a, e - a, reach))
+                    options["pca"] = (pred[s:e] + correction, pretend_error(check, s - a, e - a, reach))
         # no neighbour-based predictor applies: the plain line across the gap (the same bridge on
         # the positions themselves). Weighing it against the others by pretend-gap errors made
         # the fills worse on the shared trials, so it is a fallback only.
@@ -217,7 +248,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> Loc
         known = [m for m in score if m is not None]
         if known:  # a predictor that could not be scored gets the worst score of the others
             score = np.maximum([m if m is not None else max(known) for m in score], 1e-12)
-            w = (1.0 / score) / np.sum(1.0 / score)
+            w = score ** -SHARPNESS / np.sum(score ** -SHARPNESS)
         else:
             w = np.full(len(names), 1.0 / len(names))
         out[s:e, 3 * i:3 * i + 3] = np.tensordot(w, np.stack([options[n][0] for n in names]), axes=1)
@@ -302,3 +333,48 @@ class Local(Method):
             info["unfilled"] = (f"local filled {covered} of {gaps} gaps: the others have fewer than three "
                                 f"neighbours observed throughout them and no PCA neighbourhood")
         return Completion(mean=mean, variance=var, info=info)
+
+
+def template_fill(X: np.ndarray, marker: int, donors: list[np.ndarray], neighbours: int = 6,
+                  power: float = 2.0) -> tuple[np.ndarray, np.ndarray] | None:
+    """Positions [frames, 3] of a marker that trial X [frames, 3M] never observes, from other
+    trials of the same marker set that do (`donors`, same marker order): the marker's mean
+    coordinates in the moving frame of its most rigid neighbours, learned in the donors, placed
+    on those neighbours in X. Also returns the sd [frames, 3] of the donors' coordinates about
+    that mean. None when no neighbour set is observed both in X and in a donor."""
+    F, C = X.shape
+    M = C // 3
+    P = X.reshape(F, M, 3)
+    spreads = [distance_spread(D.reshape(len(D), M, 3)) for D in donors]
+    spread = np.nanmin(np.stack([s[marker] for s in spreads]), axis=0)
+    seen_x = ~np.isnan(P).any(axis=2)
+    usable = np.isfinite(spread) & (seen_x.mean(axis=0) > 0.5)
+    usable[marker] = False
+    candidates = np.flatnonzero(usable)
+    if candidates.size < 3:
+        return None
+    chosen = candidates[np.argsort(spread[candidates], kind="stable")[:neighbours]]
+    weights = 1.0 / np.maximum(spread[chosen], 1e-6) ** power
+    local, template = [], None
+    for D in donors:
+        Q = D.reshape(len(D), M, 3)
+        ok = ~np.isnan(Q[:, list(chosen) + [marker]]).any(axis=(1, 2))
+        if not ok.any():
+            continue
+        if template is None:
+            template = Q[np.flatnonzero(ok)[0], chosen]
+        R, c = weighted_kabsch(template, Q[ok][:, chosen], weights)
+        local.append(np.einsum("tji,tj->ti", R, Q[ok, marker] - c))
+    if template is None:
+        return None
+    local = np.concatenate(local)
+    frames = np.flatnonzero(seen_x[:, chosen].all(axis=1))
+    if frames.size == 0:
+        return None
+    R, c = weighted_kabsch(template, P[frames][:, chosen], weights)
+    out = np.full((F, 3), np.nan)
+    out[frames] = np.einsum("tij,j->ti", R, local.mean(axis=0)) + c
+    for k in range(3):  # frames where a neighbour is missing: the line between the placed frames
+        out[:, k] = np.interp(np.arange(F), frames, out[frames, k])
+    spread_sd = np.full((F, 3), float(np.sqrt(np.mean(local.var(axis=0)))))
+    return out, spread_sd

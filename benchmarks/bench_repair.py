@@ -1,0 +1,142 @@
+"""Speed and memory of the default `mocapfill repair`, as a user runs it (the command line in a
+subprocess, --validate and the plots on).
+
+    python benchmarks/bench_repair.py [--files 200] [--jobs 2] [--skip-long] [--skip-archive]
+
+1. One long trial: the first 5000 frames and 41 markers of HDM_bd_05-01_01_120.c3d with realistic
+   damage (`mask --ratio 0.5 --units-frac 0.2 --segment-seconds 2`). Prints the wall time of the
+   default repair against the 60-s target, and, measured in the same run on the same file, the
+   repair with `--method interp` (reading, writing, validation and plots around the cheapest fill:
+   the floor the default cannot go below) and with `--method pmm`.
+2. An archive: N damaged excerpts (600 to 1200 frames) cut from the three shared trials, repaired
+   in one command with `--jobs`. The peak resident memory of the whole process tree (the command and
+   its workers, polled every 50 ms from /proc) is printed for N/10 files and for N files, with the
+   bound it must stay under: the peak of the same command on a single file plus, per extra job,
+   that single file's worker, times 1.5. Memory bounded means the N-file peak does not grow with N.
+"""
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mocapfill import formats
+from mocapfill.damage import MaskOptions
+from mocapfill.damage import run as mask_run
+
+DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+CLI = [sys.executable, "-m", "mocapfill.cli"]
+
+
+def tree_rss(root: int) -> int:
+    """Resident bytes of a process and all its descendants."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                with open(f"/proc/{entry}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                children.setdefault(ppid, []).append(int(entry))
+            except (OSError, IndexError, ValueError):
+                pass
+    total, todo = 0, [root]
+    while todo:
+        pid = todo.pop()
+        todo += children.get(pid, [])
+        try:
+            with open(f"/proc/{pid}/status") as f:
+                for line in f:
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1]) * 1024
+        except OSError:
+            pass
+    return total
+
+
+def run_measured(args: list[str]) -> tuple[float, int]:
+    """Wall seconds and peak tree RSS (bytes) of `mocapfill ARGS`."""
+    started = time.perf_counter()
+    proc = subprocess.Popen(CLI + args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    peak = [0]
+
+    def poll():
+        while proc.poll() is None:
+            peak[0] = max(peak[0], tree_rss(proc.pid))
+            time.sleep(0.05)
+
+    watcher = threading.Thread(target=poll, daemon=True)
+    watcher.start()
+    _, err = proc.communicate()
+    watcher.join()
+    seconds = time.perf_counter() - started
+    if proc.returncode != 0:
+        raise SystemExit(f"mocapfill {' '.join(args)} failed ({proc.returncode}): {err.strip()}")
+    return seconds, peak[0]
+
+
+def long_trial(tmp: Path):
+    source = formats.read(DATA / "HDM_bd_05-01_01_120.c3d")
+    trial = source.select_markers(source.names[:41])
+    trial = trial.with_values(trial.values[:5000])
+    formats.write(trial, tmp / "long.c3d")
+    mask_run([str(tmp / "long.c3d")], tmp / "masked", MaskOptions(ratio=0.5, units_frac=0.2, segment_seconds=2, seed=0))
+    masked = tmp / "masked" / "long.c3d"
+    r = formats.read(masked)
+    print(f"1. one trial: {r.frames} frames x {len(r.names)} markers at {r.rate:g} Hz, "
+          f"{100 * np.isnan(r.values).mean():.1f} % missing")
+    default, _ = run_measured(["repair", str(masked), "-o", str(tmp / "d")])
+    floor, _ = run_measured(["repair", str(masked), "-o", str(tmp / "i"), "--method", "interp"])
+    pmm, _ = run_measured(["repair", str(masked), "-o", str(tmp / "p"), "--method", "pmm"])
+    print(f"   default repair {default:.1f} s (target 60 s); same run: --method interp {floor:.1f} s "
+          f"(the floor), --method pmm {pmm:.1f} s; default / floor = {default / floor:.1f}")
+
+
+def archive(tmp: Path, count: int, jobs: int):
+    rng = np.random.default_rng(0)
+    trials = [formats.read(DATA / n) for n in ("HDM_bd_05-01_01_120.c3d", "HDM_mm_01-02_03_120.c3d", "85_02.c3d")]
+    clean = tmp / "clean"
+    clean.mkdir()
+    for k in range(count):
+        t = trials[k % 3]
+        length = int(rng.integers(600, min(1200, t.frames) + 1))
+        start = int(rng.integers(0, t.frames - length + 1))
+        formats.write(t.with_values(t.values[start:start + length]), clean / f"trial_{k:03d}.c3d")
+    files = sorted(clean.glob("*.c3d"))
+    mask_run([str(f) for f in files], tmp / "archive", MaskOptions(ratio=0.5, units_frac=0.2, segment_seconds=2, seed=1))
+    damaged = sorted((tmp / "archive").glob("*.c3d"))
+    print(f"2. archive: {count} damaged trials of 600-1200 frames, --jobs {jobs}")
+    one_s, one = run_measured(["repair", str(damaged[0]), "-o", str(tmp / "one")])
+    bound = 1.5 * one * jobs
+    tenth = max(2, count // 10)
+    few_s, few = run_measured(["repair", *map(str, damaged[:tenth]), "-o", str(tmp / "few"), "--jobs", str(jobs)])
+    all_s, peak = run_measured(["repair", *map(str, damaged), "-o", str(tmp / "all"), "--jobs", str(jobs)])
+    mb = 1 / 2 ** 20
+    print(f"   one file: {one * mb:.0f} MB peak, {one_s:.1f} s")
+    print(f"   {tenth} files: {few * mb:.0f} MB peak, {few_s:.1f} s; {count} files: {peak * mb:.0f} MB peak, {all_s:.1f} s "
+          f"({all_s / count:.2f} s per file)")
+    print(f"   bound 1.5 x jobs x one-file peak = {bound * mb:.0f} MB: {'within' if peak <= bound else 'EXCEEDED'}; "
+          f"{count}-file peak / {tenth}-file peak = {peak / few:.2f}")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--files", type=int, default=200)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--skip-long", action="store_true")
+    ap.add_argument("--skip-archive", action="store_true")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        if not args.skip_long:
+            long_trial(tmp)
+        if not args.skip_archive:
+            archive(tmp, args.files, args.jobs)
+
+
+if __name__ == "__main__":
+    main()
