@@ -58,15 +58,18 @@ def visible(folder):
     return sorted(p for p in Path(folder).iterdir() if not p.name.startswith("."))
 
 
-@pytest.mark.parametrize("delay", [0.0, 0.05])
-def test_kill_a_repair_then_skip_existing_gives_identical_files(tmp_path, delay):
-    inputs = many_inputs(tmp_path, 40)
-    args = ["repair", *inputs, "--method", "kalman"]  # a single-trial method: files fitted one by one
+def test_kill_a_200_file_repair_halfway_then_skip_existing_gives_identical_files(tmp_path):
+    """The default method with --jobs 2 on a 200-file archive, killed (SIGKILL, whole process
+    group) once half the outputs exist: whatever exists under a final name is complete, and the
+    rerun with --skip-existing leaves every output (files and uncertainty; plots are off for time,
+    their byte-identity is tested in test_cli) identical to an uninterrupted run."""
+    inputs = many_inputs(tmp_path, 200)
+    args = ["repair", *inputs, "--jobs", "2", "--no-plots"]
     ref = run_cli(*args, "-o", tmp_path / "ref")
     assert ref.returncode == 0, ref.stderr
     out = tmp_path / "out"
     proc = start(*args, "-o", out)
-    kill_when(proc, lambda: out.exists() and len(list(out.glob("trial*.c3d"))) >= 3, delay)
+    kill_when(proc, lambda: out.exists() and len(list(out.glob("trial*.c3d"))) >= 100, 0.0, timeout=300)
     done = [p for p in visible(out) if p.suffix == ".c3d"] if out.exists() else []
     assert 0 < len(done) < len(inputs), "the kill should land mid-run"
     for p in done:  # whatever exists under a final name is complete
@@ -74,6 +77,24 @@ def test_kill_a_repair_then_skip_existing_gives_identical_files(tmp_path, delay)
     again = run_cli(*args, "-o", out, "--skip-existing")
     assert again.returncode == 0, again.stderr
     assert not list(out.glob(".*.part"))
+    outputs = [p for p in visible(tmp_path / "ref") if not p.name.startswith("report.")]
+    assert len(outputs) == 2 * len(inputs)  # repaired file and uncertainty of each
+    for p in outputs:
+        assert digest(out / p.name) == digest(p), p.name
+
+
+def test_kill_a_joint_repair_then_skip_existing_gives_identical_files(tmp_path):
+    """Files of one marker set fitted jointly (a group): killed after the first outputs appear,
+    the rerun refits the group and writes the same bytes."""
+    inputs = many_inputs(tmp_path, 12)
+    args = ["repair", *inputs, "--method", "svt", "--param", "max_iter=200", "--no-plots"]
+    ref = run_cli(*args, "-o", tmp_path / "ref")
+    assert ref.returncode == 0, ref.stderr
+    out = tmp_path / "out"
+    proc = start(*args, "-o", out)
+    kill_when(proc, lambda: out.exists() and len(list(out.glob("trial*.c3d"))) >= 3, 0.0)
+    again = run_cli(*args, "-o", out, "--skip-existing")
+    assert again.returncode == 0, again.stderr
     for p in visible(tmp_path / "ref"):
         if p.suffix == ".c3d":
             assert digest(out / p.name) == digest(p), p.name
@@ -149,6 +170,9 @@ def test_same_inputs_options_and_seed_give_byte_identical_files(tmp_path):
         r = run_cli("repair", tmp_path / run_dir / "m" / "hdm_mm_200.c3d", "-o", tmp_path / run_dir / "r",
                     "--method", "pmm")
         assert r.returncode == 0, r.stderr
+        r = run_cli("repair", tmp_path / run_dir / "m" / "hdm_mm_200.c3d", "-o", tmp_path / run_dir / "d")
+        assert r.returncode == 0, r.stderr
     for rel in ("m/hdm_mm_200.c3d", "m/hdm_mm_200.truth.h5", "m/gait-header.csv", "m/gait-header.truth.h5",
-                "r/hdm_mm_200.c3d"):
+                "r/hdm_mm_200.c3d", "r/hdm_mm_200.png", "d/hdm_mm_200.c3d", "d/hdm_mm_200.uncertainty.h5",
+                "d/hdm_mm_200.png"):
         assert digest(tmp_path / "a" / rel) == digest(tmp_path / "b" / rel), rel

@@ -102,8 +102,8 @@ def test_two_identical_sequences(name):
 @pytest.mark.parametrize("scale", [1e3, 1e-9])  # coordinates of about 10^6 mm and 10^-6 mm
 def test_extreme_coordinate_scales(name, scale):
     """Finite fills at 10^3 and 10^-9 times the size. Normalisation makes the methods without
-    physical hyper-parameters scale with the data (pmm's weight scale and kalman's observation
-    noise are in mm, so they rightly are not scale-free; the VB factor models see inputs equal to
+    physical hyper-parameters scale with the data (pmm's weight scale, which local's PCA part
+    uses too, and kalman's observation noise are in mm, so they rightly are not scale-free; the VB factor models see inputs equal to
     round-off, which their non-convex iterations amplify, so only finiteness is asserted for
     them)."""
     outcomes, fills = [], []
@@ -113,7 +113,7 @@ def test_extreme_coordinate_scales(name, scale):
         outcomes.append(check(name, recs, damaged(recs), out))
         fills.append(out)
     assert outcomes[0] == outcomes[1]
-    if name not in ("pmm", "kalman", "mgpds", "multigp", "vbmc") and outcomes[0] != "error":
+    if name not in ("pmm", "local", "kalman", "mgpds", "multigp", "vbmc") and outcomes[0] != "error":
         for a, b in zip(*fills):
             np.testing.assert_allclose(b / scale, a, rtol=1e-6, atol=1e-6 * np.nanmax(np.abs(a)))
 

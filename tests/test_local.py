@@ -96,7 +96,7 @@ def test_heavy_damage_is_filled_completely_in_passes():
     for m in range(10):  # every marker misses a third of the trial somewhere
         s = int(rng.integers(0, 200))
         X[s:s + 100, 3 * m:3 * m + 3] = np.nan
-    first = L._local_pass(X, 6, 2.0, 3.0, True, "marker", line=False)
+    first = L._local_pass(X, 6, 2.0, 3.0, True, "marker", None, line=False)
     result = L.local_fill(X)
     assert np.isnan(first.values).any() and not np.isnan(result.values).any()
     assert result.covered == result.gaps
@@ -148,3 +148,41 @@ def test_template_fill_places_a_never_seen_marker_from_other_trials():
     assert np.abs(placed - target_truth[:, 6:9])[np.r_[0:50, 60:200]].max() < 1e-6
     assert (sd < 1e-6).all()
     assert L.template_fill(X, 2, [np.full_like(donor, np.nan)]) is None
+
+
+def factor_data(F=400, D=15, K=3, seed=0, missing=0.25):
+    rng = np.random.default_rng(seed)
+    W = rng.normal(size=(D, K))
+    truth = rng.normal(size=(F, K)) @ W.T + 0.05 * rng.normal(size=(F, D)) + 10.0
+    X = truth.copy()
+    X[rng.random((F, D)) < missing] = np.nan
+    return X, truth
+
+
+def test_factor_em_never_lowers_the_likelihood_and_recovers_missing_entries():
+    from mocapfill.methods import factor_frames as FF
+    X, truth = factor_data()
+    model = FF.fit(X, 3, iterations=60, tol=0)
+    assert len(model.trace) == 61
+    assert np.diff(model.trace).min() > -1e-8 * abs(model.trace[-1])
+    # the likelihood is the Gaussian's: compare one frame with a dense evaluation
+    from scipy.stats import multivariate_normal
+    t = 7
+    o = ~np.isnan(X[t])
+    C = model.W @ model.W.T + np.diag(model.psi)
+    dense = sum(multivariate_normal(model.mu[o2], C[np.ix_(o2, o2)]).logpdf(X[k, o2])
+                for k in range(len(X)) for o2 in [~np.isnan(X[k])])
+    assert FF.log_likelihood(X, model) == pytest.approx(dense, rel=1e-9)
+    filled = np.where(np.isnan(X), model.predict(X), X)
+    assert np.sqrt(np.mean((filled - truth)[np.isnan(X)] ** 2)) < 0.15  # noise 0.05, signal ~1.7
+    assert o.any()
+
+
+def test_factor_leave_out_by_woodbury_equals_a_direct_posterior():
+    from mocapfill.methods import factor_frames as FF
+    X, _ = factor_data(seed=1)
+    model = FF.fit(X, 3, iterations=20)
+    cols = np.arange(6, 9)
+    direct = model.predict(X, drop=cols)[:, cols]
+    assert np.allclose(FF.LeaveOut.of(model, X).predict(cols, 0, len(X)), direct, atol=1e-10)
+    assert np.allclose(FF.LeaveOut.of(model, X).predict(cols, 100, 150), direct[100:150], atol=1e-10)

@@ -1,23 +1,28 @@
-"""Gap fills from the markers around a gap, at the trial's native rate: `local`, and the local
-refinement `repair` applies after a model's fill.
+"""`local`, the default of `repair`: each gap filled at the trial's native rate from what
+surrounds it.
 
-Two predictors per gap (marker i missing on frames s..e-1):
+Predictors per gap (marker i missing on frames s..e-1):
 
 - **rigid**: the markers that move most rigidly with i (smallest spread of their distance to i)
   and are observed throughout the gap and its two boundary frames define a moving frame (weighted
   Procrustes/Kabsch of their positions against the first boundary frame). i's coordinates in
   that frame, known at its observed frames, are interpolated across the gap and mapped back: a
   rigid body fill that also follows the slow drift of a skin marker against its neighbours.
-- **pca**: PredictMissingMarkers' weighted PCA of the neighbourhood (practitioners.pmm_predictions,
-  a leave-one-out prediction at i's observed frames), plus the residual observed - predicted
-  interpolated across the gap.
+- **pca**: PredictMissingMarkers' weighted PCA of the neighbourhood (practitioners.pmm_predictions)
+  plus the residual observed - predicted interpolated across the gap.
+- **factors** (`factors=K`, off by default): a factor analysis of the frames about their moving
+  centroid (methods/factor_frames.py), predicting i from whatever its frames observe, plus the
+  same residual correction.
 
-Both meet the observed data exactly at both ends of the gap (the interpolated correction is the
+All meet the observed data exactly at both ends of the gap (the interpolated correction is the
 exact residual at the boundary frames), so there is no step into or out of a fill. Each
 predictor's error is measured on pretend gaps of the same length in i's observed frames next to
-the real one (interpolating its correction across them costs nothing), and the fill is the
-inverse-mean-squared-error weighted mean of the predictors that apply; its standard deviation is
-that error, shaped as a bridge (0 at observed ends, largest mid-gap).
+the real one, with out-of-sample predictions there (the PCA and factor models are trained on
+those very frames, so in-sample they flatter themselves: two folds of alternating frame blocks),
+pooled over i's gaps; the fill is the inverse-error weighted mean of the predictors that apply,
+and its standard deviation is that error, shaped as a Brownian bridge (0 at the observed ends).
+Gaps without three observed neighbours are filled in later passes, earlier fills serving as
+neighbours; the line across the gap is the last resort.
 """
 from __future__ import annotations
 
@@ -26,11 +31,11 @@ import dataclasses
 import numpy as np
 
 from . import Completion, Method, positive
+from . import factor_frames
 from .practitioners import Spline, pmm_predictions
 
 # pretend gaps used to score a predictor around each real gap (each side, nearest first)
 PRETEND_GAPS = 3
-SHARPNESS = 1.0
 
 
 @dataclasses.dataclass
@@ -142,7 +147,7 @@ def _rigid(P, seen, spread, i, s, e, reach, neighbours, power):
 
 
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
-               pca: bool = True, weighting: str = "marker", passes: int = 4) -> LocalFill:
+               pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
 
     Where markers are missing at once (heavy damage), a gap may have no three neighbours
@@ -154,7 +159,7 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     if empty.any() and not empty.all():
         # frames where nothing is seen carry no neighbours: fill the others, then each coordinate
         # of an empty frame by the line between the frames around it
-        inner = local_fill(X[~empty], neighbours, power, reach_factor, pca, weighting, passes)
+        inner = local_fill(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors)
         values = np.full(X.shape, np.nan)
         values[~empty] = inner.values
         sd = np.full(X.shape, np.nan)
@@ -166,7 +171,23 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
                 values[empty, c] = np.interp(frames[empty], ok, values[ok, c])
                 sd[empty, c] = np.interp(frames[empty], ok, sd[ok, c])
         return LocalFill(values, sd, *_gap_counts(X, values))
-    args = (neighbours, power, reach_factor, pca, weighting)
+    frame_model = None
+    if factors and np.isnan(X).any():
+        # the factor model of the frames, on coordinates about the moving centroid (so the body's
+        # travel through the room is not a factor), fitted once on the data as given
+        P = X.reshape(len(X), -1, 3)
+        origin = np.tile(robust_origin(P, ~np.isnan(P).any(axis=2)), P.shape[1])
+        Xc = X - origin
+        full = factor_frames.LeaveOut.of(factor_frames.fit(Xc, factors), Xc)
+        # for the pretend gaps, out-of-sample predictions: each fold's frames predicted by a model
+        # fitted without them (the in-sample ones flattered the model badly on 85_02)
+        folds = _folds(len(X))
+        checks = []
+        for fold in (folds, ~folds):
+            hidden = np.where(fold[:, None], np.nan, Xc)
+            checks.append(factor_frames.LeaveOut.of(factor_frames.fit(hidden, factors), Xc))
+        frame_model = (full, checks, folds, origin)
+    args = (neighbours, power, reach_factor, pca, weighting, frame_model)
     result = _local_pass(X, *args, line=False)
     for k in range(passes):
         last = k == passes - 1 or not np.isnan(result.values).any()
@@ -181,6 +202,11 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     return result
 
 
+def _folds(frames: int, blocks: int = 8) -> np.ndarray:
+    """Two folds of a trial for out-of-sample checks: alternating blocks of frames (True, False, ...)."""
+    return (np.arange(frames) * blocks // max(frames, 1)) % 2 == 0
+
+
 def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
     """How many gaps X has and how many of them `values` fills completely."""
     gaps = gaps_of(np.isnan(X).reshape(len(X), -1, 3).any(axis=2))
@@ -188,7 +214,7 @@ def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
     return len(gaps), sum(bool(done[s:e, i].all()) for i, s, e in gaps)
 
 
-def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> LocalFill:
+def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model, line) -> LocalFill:
     """One pass of local_fill: the gaps of X with neighbours observed throughout (and, with
     `line`, the line across every other gap)."""
     X = np.asarray(X, dtype=np.float64)
@@ -203,8 +229,8 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> Loc
         return LocalFill(out, sd, 0, 0)
     spread = distance_spread(P)
     pca_pred = _pca_predictions(X, ~seen) if pca else None
-    # out-of-sample PCA predictions for the pretend gaps: alternating blocks of frames as two folds
-    pca_check = _pca_predictions(X, ~seen, folds=(np.arange(F) * 8 // F) % 2 == 0) if pca else None
+    # out-of-sample PCA predictions for the pretend gaps
+    pca_check = _pca_predictions(X, ~seen, folds=_folds(F)) if pca else None
     found = []  # per gap: (marker, start, stop, {predictor: (fill, pretend-gap MSE or None)})
     for i, s, e in gaps:
         reach = int(reach_factor * (e - s)) + 2
@@ -222,6 +248,17 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> Loc
                 if correction is not None:
                     check = P[a:b, i] - pca_check[a:b, 3 * i:3 * i + 3]
                     options["pca"] = (pred[s:e] + correction, pretend_error(check, s - a, e - a, reach))
+        if frame_model is not None:  # the frames' factor model, from whatever its frames observe
+            leave_out, checks, folds, origin = frame_model
+            a, b = max(0, s - reach), min(F, e + reach)
+            cols = np.arange(3 * i, 3 * i + 3)
+            data = leave_out.X[a:b, cols]  # about the centroid; NaN where the data miss i
+            pred = leave_out.predict(cols, a, b)
+            correction = _bridge_fill(data - pred, s - a, e - a)
+            if correction is not None and np.isfinite(pred[s - a:e - a]).all():
+                check = np.where(folds[a:b, None], checks[0].predict(cols, a, b), checks[1].predict(cols, a, b))
+                options["factors"] = (pred[s - a:e - a] + correction + origin[s:e, cols],
+                                      pretend_error(data - check, s - a, e - a, reach))
         # no neighbour-based predictor applies: the plain line across the gap (the same bridge on
         # the positions themselves). Weighing it against the others by pretend-gap errors made
         # the fills worse on the shared trials, so it is a fallback only.
@@ -234,6 +271,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> Loc
             found.append((i, s, e, options))
     # one gap's pretend gaps are few and noisy: a predictor's score for a gap is its mean pretend
     # error over every gap of that marker (relative to the gap's own length, errors grow with it)
+    # (pooling by gap length, or over gaps of similar length only, did no better on the shared trials)
     pooled: dict[tuple[int, str], list[float]] = {}
     for i, s, e, options in found:
         for name, (_, mse) in options.items():
@@ -243,12 +281,12 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, line) -> Loc
     for i, s, e, options in found:
         names = list(options)
         own = [options[n][1] for n in names]
-        pool = [np.mean(pooled[(i, n)]) if (i, n) in pooled else None for n in names]
+        pool = [float(np.mean(pooled[(i, n)])) if (i, n) in pooled else None for n in names]
         score = pool if weighting == "marker" and all(m is not None for m in pool) else own
         known = [m for m in score if m is not None]
         if known:  # a predictor that could not be scored gets the worst score of the others
             score = np.maximum([m if m is not None else max(known) for m in score], 1e-12)
-            w = score ** -SHARPNESS / np.sum(score ** -SHARPNESS)
+            w = (1.0 / score) / np.sum(1.0 / score)
         else:
             w = np.full(len(names), 1.0 / len(names))
         out[s:e, 3 * i:3 * i + 3] = np.tensordot(w, np.stack([options[n][0] for n in names]), axes=1)
@@ -302,7 +340,7 @@ class Local(Method):
     has_variance = True
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
-                 weighting: str = "marker"):
+                 weighting: str = "marker", factors: int = 0):
         self.neighbours = positive("neighbours", neighbours, integer=True)
         if self.neighbours < 3:
             raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
@@ -312,6 +350,9 @@ class Local(Method):
         if weighting not in ("marker", "gap"):
             raise ValueError("weighting must be 'marker' (pretend-gap errors pooled over a marker's gaps) or 'gap'")
         self.weighting = weighting
+        if int(factors) != factors or factors < 0:
+            raise ValueError("factors must be a whole number >= 0 (0: no factor model of the frames)")
+        self.factors = int(factors)
 
     def _fit(self, Y, rng, context):
         if context.kind != "markers" or Y.shape[2] % 3:
@@ -324,7 +365,8 @@ class Local(Method):
         gaps = covered = 0
         s = context.units_per_value
         for n in range(len(Y)):
-            result = local_fill(context.to_data(Y[n]), self.neighbours, self.power, self.reach, self.pca, self.weighting)
+            result = local_fill(context.to_data(Y[n]), self.neighbours, self.power, self.reach, self.pca, self.weighting,
+                                factors=self.factors)
             mean[n] = context.from_data(result.values)
             var[n] = np.where(np.isnan(result.sd), np.nan, (result.sd / s) ** 2)
             gaps, covered = gaps + result.gaps, covered + result.covered
