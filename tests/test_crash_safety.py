@@ -173,6 +173,8 @@ def test_same_inputs_options_and_seed_give_byte_identical_files(tmp_path):
         r = run_cli("repair", tmp_path / run_dir / "m" / "hdm_mm_200.c3d", "-o", tmp_path / run_dir / "d")
         assert r.returncode == 0, r.stderr
     for rel in ("m/hdm_mm_200.c3d", "m/hdm_mm_200.truth.h5", "m/gait-header.csv", "m/gait-header.truth.h5",
-                "r/hdm_mm_200.c3d", "r/hdm_mm_200.png", "d/hdm_mm_200.c3d", "d/hdm_mm_200.uncertainty.h5",
-                "d/hdm_mm_200.png"):
+                "r/hdm_mm_200.c3d", "r/hdm_mm_200.png", "d/hdm_mm_200.c3d", "d/hdm_mm_200.png"):
         assert digest(tmp_path / "a" / rel) == digest(tmp_path / "b" / rel), rel
+    # the uncertainty file names its source (a/... or b/...): its values are what must agree
+    a, b = (formats.read(tmp_path / d / "d" / "hdm_mm_200.uncertainty.h5").values for d in "ab")
+    assert np.array_equal(a, b, equal_nan=True)
