@@ -119,19 +119,37 @@ class Filled:
 
 
 def complete(recordings: list[Recording], values: list[np.ndarray], method: methods.Method,
-             rng: np.random.Generator, processing: Processing) -> Filled:
-    """Fill the NaN of `values` (one array per recording, same channels) with `method`."""
+             rng: np.random.Generator, processing: Processing, meet_data: bool = False) -> Filled:
+    """Fill the NaN of `values` (one array per recording, same channels) with `method`. With
+    `meet_data`, each gap's fill is shifted by the model's residual (observed - fitted) at the
+    frames before and after the gap, interpolated linearly across it, so the fill meets the
+    data at both ends (a model fitted at 30 fps and mapped back otherwise steps into a gap)."""
     seqs = build_sequences(recordings, values, processing)
     log.info("%s on %d sequences x %d frames x %d dims, %.1f%% missing", method.name, *seqs.Y.shape,
              100 * np.isnan(seqs.Y).mean())
     context = methods.FitContext(units_per_value=seqs.scale, offset=seqs.mean, kind=recordings[0].kind)
     completion = method.fit(seqs.Y, rng, context)
     back, variance = seqs.to_frames(completion.mean, completion.variance)
+    if meet_data:
+        back = [b + gap_bridge(v - b) for v, b in zip(values, back)]
     filled = [np.where(np.isnan(v), b, v) for v, b in zip(values, back)]
     sd = None
     if variance is not None:
         sd = [np.where(np.isnan(v), np.sqrt(np.maximum(var, 0.0)), 0.0) for v, var in zip(values, variance)]
     return Filled(filled, sd, completion, seqs)
+
+
+def gap_bridge(residual: np.ndarray) -> np.ndarray:
+    """Per column of residual [frames, D] (NaN in the gaps): 0 where known, and in each gap the
+    line between the known values on either side (held at a trial end); 0 throughout a column
+    with no known value (a marker the trial never observes keeps the model's fill)."""
+    out = np.zeros(residual.shape)
+    frames = np.arange(len(residual))
+    for c in np.flatnonzero(np.isnan(residual).any(axis=0)):
+        known = ~np.isnan(residual[:, c])
+        if known.any():
+            out[~known, c] = np.interp(frames[~known], frames[known], residual[known, c])
+    return out
 
 
 def left_unfilled(filled: Filled) -> str | None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import formats, masking, methods, parallel, pipeline
+from . import formats, methods, parallel, pipeline
 from .errors import InputError, MocapfillError, UsageError
 from .outputs import output_names, remove_stale_parts, write_json, write_text
 from .recording import Recording
@@ -106,7 +106,7 @@ class Scan:
     unobserved: tuple    # those never observed in the file
 
     @classmethod
-    def of(cls, r: Recording) -> "Scan":
+    def of(cls, r: Recording) -> Scan:
         if r.kind == "markers" and len(set(r.names)) != len(r.names):
             dup = sorted({n for n in r.names if r.names.count(n) > 1})
             raise InputError(r.path, f"marker names repeat after removing the subject prefix: {', '.join(dup[:5])}")
@@ -232,7 +232,10 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
     values = [np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)]
     # a single-trial method (pmm, kalman, spline) sees each file whole, at its native rate
     processing = pipeline.Processing() if method.single_trial else options.processing
-    filled = pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing)
+    # a joint method's fill, fitted at the internal rate, is made to meet the data at both ends of
+    # each gap; the single-trial methods are written as published
+    filled = pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
+                               meet_data=not method.single_trial)
     checks = [_validation(r, f, h) if options.validate else None for r, f, h in zip(recordings, filled.values, hidden)]
     # the hidden values are observed: the output keeps them exactly
     out = [np.where(h, r.values, f) for r, f, h in zip(recordings, filled.values, hidden)]

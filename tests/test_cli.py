@@ -330,3 +330,25 @@ def test_hard_cases_a_marker_never_seen_an_empty_frame_a_short_trial_one_file(tm
         assert r.exit_code == 0, r.stderr
         out = formats.read(tmp_path / f"short-{method}" / "rolling_200.c3d").values
         assert not np.isnan(out[:, ~never]).any() and np.isnan(out[:, never]).all()
+
+
+def test_a_joint_methods_fill_meets_the_data_at_both_ends_of_each_gap(tmp_path):
+    """fpc fitted on 2-s segments at 30 fps and mapped back to 120 Hz: without the residual
+    bridge the fill steps into the gap; with it the first and last filled frames are one frame's
+    motion away from the observed ones."""
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    truth = rec.values
+    X = truth.copy()
+    X[70:130, 30:33] = np.nan
+    formats.write(rec.with_values(X), tmp_path / "gap.c3d")
+    r = invoke("repair", tmp_path / "gap.c3d", "-o", tmp_path / "o", "--method", "fpc", "--no-plots", "--no-validate")
+    assert r.exit_code == 0, r.stderr
+    out = formats.read(tmp_path / "o" / "gap.c3d").values[:, 30:33]
+    truth = truth[:, 30:33]
+    step = np.abs(np.diff(truth, axis=0)).max()
+    assert np.abs(out[70] - truth[69]).max() <= 2 * step
+    assert np.abs(out[129] - truth[130]).max() <= 2 * step
+    from mocapfill import methods, pipeline
+    raw = pipeline.complete([rec], [X], methods.get("fpc").from_params({}), np.random.default_rng(0),
+                            pipeline.Processing(2.0, 0.5, None, 30.0)).values[0][:, 30:33]
+    assert np.abs(raw[70] - truth[69]).max() > np.abs(out[70] - truth[69]).max()  # the bridge did it

@@ -2,13 +2,12 @@
 against PredictMissingMarkers on a real excerpt with ground truth."""
 import numpy as np
 import pytest
+from conftest import fixture
 from scipy.spatial.transform import Rotation
 
 from mocapfill import formats
 from mocapfill.methods import local as L
 from mocapfill.methods.practitioners import pmm_fill, pmm_predictions
-
-from conftest import fixture
 
 
 def rigid_body_trial(frames=300, markers=8, seed=0):

@@ -124,7 +124,7 @@ class LeaveOut:
     q: Posterior
 
     @classmethod
-    def of(cls, model: FrameFactors, X: np.ndarray) -> "LeaveOut":
+    def of(cls, model: FrameFactors, X: np.ndarray) -> LeaveOut:
         return cls(model, X, model.posterior(X))
 
     def predict(self, cols: np.ndarray, start: int, stop: int) -> np.ndarray:

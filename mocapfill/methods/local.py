@@ -30,8 +30,7 @@ import dataclasses
 
 import numpy as np
 
-from . import Completion, Method, positive
-from . import factor_frames
+from . import Completion, Method, factor_frames, positive
 from .practitioners import Spline, pmm_predictions
 
 # pretend gaps used to score a predictor around each real gap (each side, nearest first)
