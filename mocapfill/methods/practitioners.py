@@ -116,6 +116,9 @@ def pmm_predictions(Xc: np.ndarray, marker_gaps: np.ndarray, weight_scale=200.0,
     failed = []
     for row, i in enumerate(gapped):
         dist = distances[row]
+        if not np.isfinite(np.delete(dist, i)).any():  # never seen beside another marker
+            failed.append(i)
+            continue
         distal = (dist > distal_threshold * np.mean(dist[np.isfinite(dist)])) & marker_gaps.any(axis=0)
         distal[i] = False
         gaps_i = marker_gaps[:, i]
