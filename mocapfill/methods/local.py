@@ -261,11 +261,8 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         # no neighbour-based predictor applies: the plain line across the gap (the same bridge on
         # the positions themselves). Weighing it against the others by pretend-gap errors made
         # the fills worse on the shared trials, so it is a fallback only.
-        a, b = max(0, s - reach), min(F, e + reach)
         if line and not options and seen[:, i].any():
-            a, b = 0, F
-            raw = P[a:b, i]
-            options["line"] = (_bridge_fill(raw, s - a, e - a), pretend_error(raw, s - a, e - a, reach))
+            options["line"] = (_bridge_fill(P[:, i], s, e), pretend_error(P[:, i], s, e, reach))
         if options:
             found.append((i, s, e, options))
     # one gap's pretend gaps are few and noisy: a predictor's score for a gap is its mean pretend
