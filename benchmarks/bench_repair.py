@@ -116,16 +116,18 @@ def archive(tmp: Path, count: int, jobs: int):
     frames = {n: formats.read(DATA / n).frames for n in names}
     clean = tmp / "clean"
     clean.mkdir()
+    lengths = {}
     for k in range(count):
         name = names[k % 3]
         length = int(rng.integers(600, min(1200, frames[name]) + 1))
         start = int(rng.integers(0, frames[name] - length + 1))
         cut_c3d(DATA / name, clean / f"trial_{k:03d}.c3d", start, length)
+        lengths[f"trial_{k:03d}.c3d"] = length
     files = sorted(clean.glob("*.c3d"))
     mask_run([str(f) for f in files], tmp / "archive", MaskOptions(ratio=0.5, units_frac=0.2, segment_seconds=2, seed=1))
     damaged = sorted((tmp / "archive").glob("*.c3d"))
     print(f"2. archive: {count} damaged trials of 600-1200 frames, --jobs {jobs}")
-    largest = max(damaged, key=lambda f: formats.read(f).frames)
+    largest = max(damaged, key=lambda f: lengths[f.name])
     # the bound: `jobs` copies of the largest file with --jobs, so every worker holds the largest
     # group at once (plus the parent, which holds no recording)
     worst = tmp / "worst"
@@ -140,7 +142,7 @@ def archive(tmp: Path, count: int, jobs: int):
     few_s, few = run_measured(["repair", *map(str, damaged[:tenth]), "-o", str(tmp / "few"), "--jobs", str(jobs)])
     all_s, peak = run_measured(["repair", *map(str, damaged), "-o", str(tmp / "all"), "--jobs", str(jobs)])
     mb = 1 / 2 ** 20
-    print(f"   {jobs} copies of the largest file ({formats.read(largest).frames} frames), --jobs {jobs}: "
+    print(f"   {jobs} copies of the largest file ({lengths[largest.name]} frames), --jobs {jobs}: "
           f"{one * mb:.0f} MB peak, {one_s:.1f} s (every worker at the largest file once)")
     print(f"   {tenth} files: {few * mb:.0f} MB peak, {few_s:.1f} s; {count} files: {peak * mb:.0f} MB peak, {all_s:.1f} s "
           f"({all_s / count:.2f} s per file)")

@@ -45,6 +45,14 @@ def require_rate(recording: Recording, why: str) -> float:
     return float(recording.rate)
 
 
+def require_unique_names(recording: Recording) -> None:
+    """Marker names must stay distinct once the `Subject:` prefix is removed."""
+    r = recording
+    if r.kind == "markers" and len(set(r.names)) != len(r.names):
+        dup = sorted({n for n in r.names if r.names.count(n) > 1})
+        raise InputError(r.path, f"marker names repeat after removing the subject prefix: {', '.join(dup[:5])}")
+
+
 def match_markers(recordings: list[Recording], common: bool = False) -> list[Recording]:
     """Put every recording in the first one's marker order (names matched without `Subject:`).
     Different marker sets are an error naming the markers that differ, unless `common`."""
@@ -61,9 +69,7 @@ def match_markers(recordings: list[Recording], common: bool = False) -> list[Rec
                 raise InputError(r.path, f"its BVH channels differ from those of {first.path}")
         return recordings
     for r in recordings:
-        if len(set(r.names)) != len(r.names):
-            dup = sorted({n for n in r.names if r.names.count(n) > 1})
-            raise InputError(r.path, f"marker names repeat after removing the subject prefix: {', '.join(dup[:5])}")
+        require_unique_names(r)
     names = first.names
     sets = [set(r.names) for r in recordings]
     shared = set.intersection(*sets)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from . import formats, methods, parallel, pipeline
-from .errors import InputError, MocapfillError, UsageError
+from .errors import MocapfillError, UsageError
 from .outputs import output_names, remove_stale_parts, write_json, write_text
 from .recording import Recording
 
@@ -100,18 +100,15 @@ def validation_mask(recording: Recording, rng: np.random.Generator, fraction: fl
 @dataclasses.dataclass(frozen=True)
 class Scan:
     """What grouping needs to know about a file, without its values."""
-    kind: str
-    key: tuple           # the marker set (or BVH channel list)
+    key: tuple           # (kind, the marker set or BVH channel list)
     units: tuple         # marker (or BVH joint) names
     unobserved: tuple    # those never observed in the file
 
     @classmethod
     def of(cls, r: Recording) -> Scan:
-        if r.kind == "markers" and len(set(r.names)) != len(r.names):
-            dup = sorted({n for n in r.names if r.names.count(n) > 1})
-            raise InputError(r.path, f"marker names repeat after removing the subject prefix: {', '.join(dup[:5])}")
+        pipeline.require_unique_names(r)
         key = (r.kind, frozenset(r.names)) if r.kind == "markers" else (r.kind, tuple(r.labels))
-        return cls(r.kind, key, tuple(_unit_names(r)), tuple(pipeline.unobserved_markers(r)))
+        return cls(key, tuple(_unit_names(r)), tuple(pipeline.unobserved_markers(r)))
 
 
 def repair_group(results: list[FileResult], targets: dict, keep: set, options: RepairOptions, seed: int,
@@ -186,13 +183,19 @@ def _from_donors(r: Recording, values, sd, absent: list[str], donors: dict, rate
     """Fill the markers `r` never observes from other trials of its marker set (a rigid template
     on their most rigid neighbours, methods/local.template_fill). Returns values, sd, and a note."""
     from .methods.local import template_fill
+    read: dict[str, np.ndarray] = {}  # a donor giving several markers is read once
+
+    def donor(path):
+        if path not in read:
+            read[path] = formats.read(path, rate=rate).select_markers(r.names).values
+        return read[path]
+
     filled, missing = [], []
     for name in absent:
         i = r.names.index(name)
         placed = None
         if donors.get(name):
-            donor_values = [formats.read(d, rate=rate).select_markers(r.names).values for d in donors[name]]
-            placed = template_fill(values, i, donor_values)
+            placed = template_fill(values, i, [donor(d) for d in donors[name]])
         if placed is None:
             missing.append(name)
             continue
@@ -289,7 +292,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
     else:  # one joint fit per marker set: files with other markers are fitted on their own
         groups = marker_set_groups(readable, scans)
     for g in groups:  # BVH channels never observed fail; markers are handled in the fit
-        _check_observed([p for p in g if scans[p].kind != "markers"], scans, results)
+        _check_observed([p for p in g if scans[p].key[0] != "markers"], scans, results)
     # a marker a file never observes is filled from the files of its marker set that do
     donors = _donors(marker_set_groups(readable, scans), scans)
     groups = [[p for p in g if results[p].error is None] for g in groups]

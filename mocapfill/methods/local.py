@@ -118,7 +118,7 @@ def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
     return float(np.mean(errors)) if errors else None
 
 
-def _rigid(P, seen, spread, i, s, e, reach, neighbours, power):
+def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
     """Marker i's coordinates in the moving frame of its most rigid neighbours around the gap:
     (fill [L, 3], those coordinates over the window [frames, 3] for scoring, the window's first
     frame), or None when fewer than three neighbours are observed throughout the gap."""
@@ -130,7 +130,7 @@ def _rigid(P, seen, spread, i, s, e, reach, neighbours, power):
     if candidates.size < 3:
         return None
     chosen = candidates[np.argsort(spread[i, candidates], kind="stable")[:neighbours]]
-    weights = 1.0 / np.maximum(spread[i, chosen], 1e-3 * np.nanmedian(spread[np.isfinite(spread)]) + 1e-12) ** power
+    weights = 1.0 / np.maximum(spread[i, chosen], floor) ** power
     a, b = max(0, s - reach), min(F, e + reach)
     window = np.arange(a, b)
     frames = window[seen[window][:, chosen].all(axis=1)]
@@ -151,8 +151,8 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
 
     Where markers are missing at once (heavy damage), a gap may have no three neighbours
     observed throughout it; later passes let the fills of earlier passes serve as neighbours
-    (on HDM_mm with every marker losing half its frames: 44 % of the gaps in the first pass,
-    all of them in the second). A gap still without neighbours gets the line across it."""
+    (on HDM_mm with every marker losing half its frames: 44 % of the missing values in the first
+    pass, all of them in the second). A gap still without neighbours gets the line across it."""
     X = np.asarray(X, dtype=np.float64)
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
@@ -227,6 +227,8 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
     if not gaps:
         return LocalFill(out, sd, 0, 0)
     spread = distance_spread(P)
+    finite = spread[np.isfinite(spread)]
+    floor = 1e-3 * (np.median(finite) if finite.size else 0.0) + 1e-12  # a rigid pair's weight stays finite
     pca_pred = _pca_predictions(X, ~seen) if pca else None
     # out-of-sample PCA predictions for the pretend gaps
     pca_check = _pca_predictions(X, ~seen, folds=_folds(F)) if pca else None
@@ -234,7 +236,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
     for i, s, e in gaps:
         reach = int(reach_factor * (e - s)) + 2
         options = {}
-        rigid = _rigid(P, seen, spread, i, s, e, reach, neighbours, power)
+        rigid = _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power)
         if rigid is not None:
             fill, local, a = rigid
             options["rigid"] = (fill, pretend_error(local, s - a, e - a, reach))

@@ -108,8 +108,7 @@ def pmm_predictions(Xc: np.ndarray, marker_gaps: np.ndarray, weight_scale=200.0,
     there is in-sample and flatters the method. With `folds` (bool [frames]) every prediction is
     out-of-sample instead: the marker's frames in one fold are hidden from the PCA that predicts
     them (two fits per marker), as cross-validation needs."""
-    F, C = Xc.shape
-    M = C // 3
+    M = Xc.shape[1] // 3
     gapped = np.flatnonzero(marker_gaps.any(axis=0))
     distances = marker_distances(Xc, gapped)
     pred = np.full(Xc.shape, np.nan)
@@ -139,8 +138,8 @@ def pmm_predictions(Xc: np.ndarray, marker_gaps: np.ndarray, weight_scale=200.0,
                     fit = reduced.copy()
                     fit[np.ix_(hidden, own)] = np.nan
                 filled = pca_reconstruct(fit[rows], dist, weight_scale, mm_weight, min_cum_sv)
-                target = rows if hidden is None else rows & hidden
-                pred[np.ix_(np.flatnonzero(target), own)] = filled[hidden[rows] if hidden is not None else slice(None)][:, own]
+                take = slice(None) if hidden is None else hidden[rows]  # the fitted rows this fit predicts
+                pred[np.ix_(np.flatnonzero(rows)[take], own)] = filled[take][:, own]
         except CannotFill:
             pred[:, own] = np.nan
             failed.append(i)
