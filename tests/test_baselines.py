@@ -90,8 +90,7 @@ def test_each_loading_update_is_a_coordinate_maximum(name):
     Y[rng.random(Y.shape) < 0.4] = np.nan
     model = methods.get(name)(n_factors=5, n_inducing=5, n_freq=2)
     s = _state_after(model, Y)
-    K = s.K
-    A = (s.O @ model._second_moments_f(s)).reshape(-1, K, K)
+    A = model._masked_f2(s)
     b = s.Y @ s.mf
     j = 2
     model._update_loading(s, j, A, b, model._log_pi(s))

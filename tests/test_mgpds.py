@@ -126,3 +126,39 @@ def test_vbmc_recovers_a_low_rank_matrix_and_its_rank():
     svt = methods.get("svt")().fit(Y, np.random.default_rng(0)).mean
     assert err < 0.05 and err < np.sqrt(np.mean((svt - clean)[hidden] ** 2)) / 2
     assert c.info["effective_rank"] == 3
+
+
+def test_batched_posteriors_match_dense_inverses():
+    """_solve_batch (packed precisions, chunks, two threads, rows sharing a precision) against
+    np.linalg.inv one matrix at a time; and the packed helpers against their full forms."""
+    from mocapfill.methods.gpfactor import CHUNK, _solve_batch
+    from mocapfill.methods.packed import inner_weights, packed_second_moments, unpack, upper_positions
+    rng = np.random.default_rng(3)
+    K, distinct = 6, 2 * CHUNK + 7
+    A = rng.normal(size=(distinct, K, K + 2))
+    full = A @ A.transpose(0, 2, 1)
+    packed = full.reshape(distinct, K * K)[:, upper_positions(K)]
+    np.testing.assert_array_equal(unpack(packed, K), full)
+    B = rng.normal(size=(distinct, K, K))
+    other = B @ B.transpose(0, 2, 1)
+    assert np.isclose(np.sum(full * other),
+                      np.sum(packed * other.reshape(distinct, -1)[:, upper_positions(K)] * inner_weights(K)))
+    scale, diagonal = 0.7, rng.uniform(0.5, 2.0, K)
+    prec = scale * full + np.diag(diagonal)
+    inverse = rng.integers(0, distinct, size=3 * distinct)
+    inverse[:distinct] = np.arange(distinct)
+    rhs = rng.normal(size=(len(inverse), K))
+    cov = np.linalg.inv(prec)[inverse]
+    mean = np.einsum("xij,xj->xi", cov, rhs)
+    logdet = -np.linalg.slogdet(prec)[1][inverse]
+    for packed_out in (False, True):
+        out = _solve_batch(packed, rhs, K, scale, diagonal, inverse=inverse, packed_out=packed_out)
+        got = unpack(out[0], K) if packed_out else out[0]
+        np.testing.assert_allclose(got, cov, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(out[1], mean, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(out[2], logdet, rtol=1e-9, atol=1e-12)
+        if packed_out:
+            np.testing.assert_allclose(out[3], packed_second_moments(mean, cov), rtol=1e-9, atol=1e-12)
+    cov_all, mean_all, logdet_all = _solve_batch(packed, rhs[:distinct], K, scale, diagonal)
+    np.testing.assert_allclose(cov_all, np.linalg.inv(prec), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(logdet_all, -np.linalg.slogdet(prec)[1], rtol=1e-9, atol=1e-12)

@@ -25,6 +25,7 @@ from scipy.special import digamma, gammaln
 from . import positive
 from . import gaussian_chain
 from .gpfactor import GPFactorModel
+from .packed import diagonal_positions, unpack, upper_positions
 
 
 class AR1(GPFactorModel):
@@ -47,7 +48,7 @@ class AR1(GPFactorModel):
     def _init_priors(self, s, rng):
         # the starting q(f) has independent rows (no cross-covariance in time)
         F3 = s.mf.reshape(s.T, s.D, s.K)
-        var = np.einsum("xkk->xk", s.Sf).reshape(s.T, s.D, s.K)
+        var = s.Sf[:, diagonal_positions(s.K)].reshape(s.T, s.D, s.K)
         s.rw_first, s.rw_first_var = F3[0].copy(), var[0].copy()
         s.rw_steps = (np.diff(F3, axis=0) ** 2 + var[1:] + var[:-1]).sum(0)
         self._update_eta(s)
@@ -60,10 +61,9 @@ class AR1(GPFactorModel):
 
     def _update_f(self, s):
         T, D, K = s.T, s.D, s.K
-        W2 = (s.mw[:, :, None] * s.mw[:, None, :] + s.Sw).reshape(-1, K * K)
-        s.OW2 = s.O.T @ W2
+        s.OW2 = self._masked_w2(s)
         s.Sf = s.F2 = None
-        diag = s.beta * s.OW2.reshape(T, D, K, K)
+        diag = s.beta * unpack(self._masked_w2_rows(s), K).reshape(T, D, K, K)
         idx = np.arange(K)
         diag[:, :, idx, idx] += gaussian_chain.random_walk_weights(T)[:, None, None] * s.lam[None]
         rhs = (s.beta * (s.Y.T @ s.mw)).reshape(T, D, K)
@@ -71,7 +71,7 @@ class AR1(GPFactorModel):
         mean, cov, cross, logdet = gaussian_chain.smooth(diag, -s.lam, rhs)
         del diag
         s.mf = mean.reshape(T * D, K)
-        s.Sf = cov.reshape(T * D, K, K)
+        s.Sf = cov.reshape(T * D, K * K)[:, upper_positions(K)]  # packed, as the skeleton keeps it
         var = np.einsum("tbkk->tbk", cov)
         s.rw_first, s.rw_first_var = mean[0], var[0]
         s.rw_steps = ((np.diff(mean, axis=0) ** 2) + var[1:] + var[:-1] - 2 * cross).sum(0)

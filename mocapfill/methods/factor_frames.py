@@ -14,7 +14,7 @@ import dataclasses
 
 import numpy as np
 
-from .tensor_gibbs import packed_outer, unpack
+from .packed import packed_outer, unpack
 
 
 @dataclasses.dataclass

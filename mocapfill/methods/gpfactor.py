@@ -25,11 +25,13 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+import scipy.sparse
 from scipy.special import digamma, gammaln
 
 from ..errors import MethodError
 from ..gp import kernels, latent, psi
 from . import Completion, Method, positive
+from .packed import diagonal_positions, inner_weights, packed_outer, packed_second_moments, unpack, upper_positions
 
 JITTER = 1e-6
 LOG_BOX = 12.0  # hyper-parameters stay within e^-12..e^12 (the normalised data are O(1))
@@ -212,8 +214,15 @@ class GPFactorModel(Method):
         s.O = (~np.isnan(Y)).reshape(N, T * D).astype(float)
         s.Y = np.where(np.isnan(Y), 0.0, Y).reshape(N, T * D)
         s.nobs = s.O.sum()
+        s.weights = inner_weights(K)  # second moments are kept packed (packed.py)
+        s.buffers = {}
         _, first, inverse = np.unique(s.O.T, axis=0, return_index=True, return_inverse=True)
-        s.column_patterns = (first, inverse.ravel())  # (t, i) sharing the sequences they are observed in
+        # columns (t, i) observed in the same sequences share the masked sum of eq. 6.27 and so the
+        # precision of q(f_ti): the coordinates of a marker always do
+        s.pattern_first, s.pattern_of = (first, inverse.ravel()) if len(first) < T * D else (None, None)
+        if s.pattern_of is not None:
+            s.pattern_sum = scipy.sparse.csr_matrix((np.ones(T * D), (s.pattern_of, np.arange(T * D))),
+                                                    shape=(len(first), T * D))
         if s.nobs == 0:
             raise MethodError(f"{self.name}: nothing is observed")
         # PCA start on the zero-filled matrix (0 = the normalised mean)
@@ -226,7 +235,7 @@ class GPFactorModel(Method):
         s.mw += 0.01 * rng.normal(size=s.mw.shape)
         s.mf += 0.01 * rng.normal(size=s.mf.shape)
         s.Sw = np.tile(0.1 * np.eye(K), (N, 1, 1))
-        s.Sf = np.tile(0.1 * np.eye(K), (T * D, 1, 1))
+        s.Sf = np.tile(0.1 * np.eye(K)[np.triu_indices(K)], (T * D, 1))  # q(f_ti) covariances, packed
         s.gamma = np.ones(K)
         s.eta = np.ones(K)
         resid = (s.Y - s.mw @ s.mf.T) * s.O
@@ -235,7 +244,7 @@ class GPFactorModel(Method):
         s.t = np.linspace(0.0, 1.0, T)
         s.mphi = np.zeros((T, D, K))
         s.logdet_w = np.linalg.slogdet(s.Sw)[1]
-        s.logdet_f = np.linalg.slogdet(s.Sf)[1]
+        s.logdet_f = np.full(T * D, K * np.log(0.1))
         self._init_priors(s, rng)
         self._refresh(s)
         self._update_precisions(s)
@@ -243,9 +252,7 @@ class GPFactorModel(Method):
 
     def _refresh(self, s):
         """Recompute the products the precisions and the bound read (after a W update, say)."""
-        K = s.K
-        W2 = (s.mw[:, :, None] * s.mw[:, None, :] + s.Sw).reshape(-1, K * K)
-        s.OW2 = s.O.T @ W2
+        s.OW2 = self._masked_w2(s)
         s.esq = self._expected_sq_error(s)
         s.fphi = self._f_minus_phi(s)
 
@@ -264,38 +271,40 @@ class GPFactorModel(Method):
 
     # ---- closed-form updates
     def _second_moments_f(self, s):
-        """<f_ti f_ti^T> as [TD, Nh^2], cached until q(f) changes."""
+        """<f_ti f_ti^T> packed, [TD, Nh(Nh+1)/2], cached until q(f) changes (s.Sf is packed too)."""
         if getattr(s, "F2", None) is None:
-            K = s.K
-            s.F2 = (s.mf[:, :, None] * s.mf[:, None, :] + s.Sf).reshape(-1, K * K)
+            s.F2 = s.Sf + packed_outer(s.mf)  # (_update_f makes them with the covariances)
         return s.F2
+
+    def _masked_f2(self, s):
+        """Eq. 6.22's sum of <f_ti f_ti^T> over the (t, i) sequence n observes: [N, Nh, Nh]
+        (the bounding BLAS product, on packed moments)."""
+        return unpack(s.O @ self._second_moments_f(s), s.K)
+
+    def _masked_w2(self, s):
+        """Eq. 6.27's sum of <w_n w_n^T> over the sequences that observe (t, i), packed:
+        [TD, Nh(Nh+1)/2], or one row per distinct observation pattern (s.pattern_of)."""
+        O = s.O if s.pattern_first is None else np.take(s.O, s.pattern_first, axis=1)
+        return O.T @ packed_second_moments(s.mw, s.Sw)
+
+    def _masked_w2_rows(self, s):
+        """_masked_w2 with one row per column (t, i)."""
+        return s.OW2 if s.pattern_of is None else np.take(s.OW2, s.pattern_of, axis=0)
 
     def _update_w(self, s):
         """Eqs. 6.19-6.23: V_n = beta sum_obs <f f^T>, c_n = beta sum_obs y <f>."""
-        K = s.K
-        F2 = self._second_moments_f(s)
-        s.OF2 = s.O @ F2                                    # [N, K^2], the bounding BLAS product
-        V = s.beta * s.OF2.reshape(-1, K, K)
         c = s.beta * (s.Y @ s.mf)
-        prec = V + np.diag(s.gamma)[None]
-        s.Sw, s.mw, s.logdet_w = _solve_batch(prec, c)
+        s.Sw, s.mw, s.logdet_w = _solve_batch(s.O @ self._second_moments_f(s), c, s.K, s.beta, s.gamma)
 
     def _update_f(self, s):
         """Eqs. 6.24-6.28 (L_ti, z_ti for the ERRATA's L_n, z_n)."""
         K = s.K
-        W2 = (s.mw[:, :, None] * s.mw[:, None, :] + s.Sw).reshape(-1, K * K)
-        s.OW2 = s.O.T @ W2                                  # [TD, K^2]
+        s.OW2 = self._masked_w2(s)
         z = s.beta * (s.Y.T @ s.mw)
         rhs = s.mphi.reshape(-1, K) * s.eta[None] + z
-        first, inverse = s.column_patterns
-        s.Sf = s.F2 = None  # free the old covariances (and their cached moments) first
-        if len(first) < len(inverse):  # one precision per distinct observation pattern
-            prec = s.beta * s.OW2[first].reshape(-1, K, K) + np.diag(s.eta)[None]
-            s.Sf, s.mf, s.logdet_f = _solve_batch(prec, rhs, inverse)
-        else:
-            prec = s.beta * s.OW2.reshape(-1, K, K) + np.diag(s.eta)[None]
-            s.Sf, s.mf, s.logdet_f = _solve_batch(prec, rhs)
-        del prec
+        s.F2 = None  # the new covariances and moments overwrite the old ones (s.buffers)
+        s.Sf, s.mf, s.logdet_f, s.F2 = _solve_batch(s.OW2, rhs, K, s.beta, s.eta, inverse=s.pattern_of,
+                                                    buffers=s.buffers, packed_out=True)
 
     def _update_u(self, s):
         """Eqs. 6.29-6.35 per factor: Sigma_u = K A K, mu_u = eta K A Psi1^T mu_f (ERRATA),
@@ -312,7 +321,7 @@ class GPFactorModel(Method):
         """sum_i <(f_ij - phi_ij)^T (f_ij - phi_ij)> per factor (ERRATA, eq. 6.38), with the
         explicit q(u)."""
         F3 = s.mf.reshape(s.T, s.D, s.K)
-        diagS = np.einsum("xkk->xk", s.Sf).reshape(s.T, s.D, s.K)
+        diagS = s.Sf[:, diagonal_positions(s.K)].reshape(s.T, s.D, s.K)
         out = np.empty(s.K)
         for j in range(s.K):
             psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
@@ -330,7 +339,9 @@ class GPFactorModel(Method):
         """sum over observed of <(y - w^T f)^2> (eqs. 6.39-6.40), from the products already made."""
         F2 = self._second_moments_f(s)
         pred = s.mw @ s.mf.T
-        quad = np.sum(F2 * s.OW2)  # sum_ti <F2_ti, sum_{n obs} W2_n>
+        if s.pattern_of is not None:
+            F2 = s.pattern_sum @ F2  # summed over the columns of each pattern
+        quad = np.einsum("xp,xp->p", F2, s.OW2) @ s.weights  # sum_ti <F2_ti, sum_{n obs} W2_n>
         return float((s.Y ** 2 * s.O).sum() - 2 * (s.Y * pred * s.O).sum() + quad)
 
     def _update_precisions(self, s):
@@ -440,8 +451,7 @@ class GPFactorModel(Method):
                 converged = True
                 break
         mean = (s.mw @ s.mf.T).reshape(s.N, s.T, s.D)
-        K = s.K
-        W2 = (s.mw[:, :, None] * s.mw[:, None, :] + s.Sw).reshape(s.N, K * K)
+        W2 = packed_second_moments(s.mw, s.Sw) * s.weights
         F2 = self._second_moments_f(s)
         variance = (W2 @ F2.T - (s.mw @ s.mf.T) ** 2 + 1.0 / s.beta).reshape(s.N, s.T, s.D)
         return Completion(mean=mean, variance=np.maximum(variance, 0.0), trace=trace,
@@ -463,27 +473,80 @@ def _spd_inv(K: np.ndarray) -> np.ndarray:
     return scipy.linalg.cho_solve((L, True), np.eye(len(K)))
 
 
-def _solve_batch(prec: np.ndarray, rhs: np.ndarray, inverse: np.ndarray | None = None):
-    """Covariances, means and log-determinants of the covariances for a stack of SPD precisions
-    (batched LAPACK: a Cholesky for the log-determinants, an inverse for the covariances).
-    With `inverse`, `prec` holds the distinct precisions only and row x of the result uses
-    prec[inverse[x]] (the coordinates of a marker share their observation pattern)."""
-    def factor(chunk):
-        return -2.0 * np.log(np.einsum("xii->xi", np.linalg.cholesky(chunk))).sum(1), np.linalg.inv(chunk)
+CHUNK = 256  # precisions per batched LAPACK call: temporaries of 8 MB are reused by the allocator,
+# where whole-stack temporaries (200 MB at the thesis's size) cost a page fault per 4 kB every time
 
-    if len(prec) >= 512:  # numpy's batched LAPACK loops release the GIL: two threads, two cores
-        from concurrent.futures import ThreadPoolExecutor
-        with ThreadPoolExecutor(2) as pool:
-            parts = list(pool.map(factor, np.array_split(prec, 2)))
-        logdet = np.concatenate([p[0] for p in parts])
-        cov = np.concatenate([p[1] for p in parts])
-        del parts
-    else:
-        logdet, cov = factor(prec)
+
+def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0, diagonal=None, rows=None,
+                 inverse=None, buffers: dict | None = None, packed_out: bool = False):
+    """Gaussian posteriors from their precisions: covariances, means (cov @ rhs) and
+    log-determinants of the covariances.
+
+    The precisions are scale * packed[rows] with `diagonal` added (packed rows, packed.py); with
+    `inverse`, they are the distinct ones and row x of the result uses precision inverse[x] (the
+    coordinates of a marker share their observation pattern). The covariances come back as
+    [X, K, K]; with `packed_out`, packed [X, K(K+1)/2], followed by the packed second moments
+    m m^T + S, made while each block is in cache. `buffers` keeps the big outputs from one call to
+    the next (the caller must be done with the previous ones)."""
+    rows = np.arange(len(packed)) if rows is None else rows
+    buffers = {} if buffers is None else buffers
+    n, X, P = len(rows), len(rhs), K * (K + 1) // 2
+    cov = _buffer(buffers, "cov", (n, K, K))
+    if packed_out:
+        cov_packed, second = _buffer(buffers, "cov_packed", (X, P)), _buffer(buffers, "second", (X, P))
+    mean = np.empty((X, K))
+    logdet = np.empty(n)
+    on_diagonal = diagonal_positions(K)
+    upper = upper_positions(K)
+
+    def finish(block, covs):  # the means (and packed moments) of rows `block`, covariances `covs`
+        mean[block] = np.einsum("xij,xj->xi", covs, rhs[block])
+        if packed_out:
+            np.take(covs.reshape(-1, K * K), upper, axis=1, out=cov_packed[block])
+            np.add(cov_packed[block], packed_outer(mean[block]), out=second[block])
+
+    def factor(part):
+        for start in range(part.start, part.stop, CHUNK):
+            block = slice(start, min(start + CHUNK, part.stop))
+            prec = scale * np.take(packed, rows[block], axis=0)
+            if diagonal is not None:
+                prec[:, on_diagonal] += diagonal
+            prec = unpack(prec, K)
+            logdet[block] = -2.0 * np.log(np.einsum("xii->xi", np.linalg.cholesky(prec))).sum(1)
+            cov[block] = np.linalg.inv(prec)
+            if inverse is None:
+                finish(block, cov[block])
+
+    def rows_sharing(part):
+        for start in range(part.start, part.stop, CHUNK):
+            block = slice(start, min(start + CHUNK, part.stop))
+            finish(block, np.take(cov, inverse[block], axis=0))
+
+    _two_threads(factor, n)
     if inverse is not None:
-        cov, logdet = cov[inverse], logdet[inverse]
-    mean = np.matmul(cov, rhs[:, :, None])[:, :, 0]
-    return cov, mean, logdet
+        _two_threads(rows_sharing, X)
+        logdet = logdet[inverse]
+    if packed_out:
+        return cov_packed, mean, logdet, second
+    return (cov if inverse is None else np.take(cov, inverse, axis=0)), mean, logdet
+
+
+def _two_threads(work, n: int):
+    """work(slice) over range(n), split in two threads when that is worth it (numpy's batched
+    LAPACK and einsum loops release the GIL: two threads on two cores)."""
+    if n < 2 * CHUNK:
+        work(slice(0, n))
+        return
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(work, (slice(0, n // 2), slice(n // 2, n))))
+
+
+def _buffer(buffers: dict, name: str, shape: tuple) -> np.ndarray:
+    array = buffers.get(name)
+    if array is None or array.shape != shape:
+        array = buffers[name] = np.empty(shape)
+    return array
 
 
 class VBMC(GPFactorModel):
@@ -513,7 +576,7 @@ class VBMC(GPFactorModel):
         pass
 
     def _f_minus_phi(self, s):
-        return (s.mf ** 2).sum(0) + np.einsum("xkk->k", s.Sf)  # <f_j^T f_j>, eq. 6.42
+        return (s.mf ** 2).sum(0) + s.Sf[:, diagonal_positions(s.K)].sum(0)  # <f_j^T f_j>, eq. 6.42
 
     def _update_eta(self, s):
         pass  # the rows of F share the columns' precisions gamma (below)

@@ -98,9 +98,7 @@ class SpikeSlabGP(GPFactorModel):
 
     def _update_w(self, s):
         K = s.K
-        F2 = self._second_moments_f(s)
-        s.OF2 = s.O @ F2
-        A = s.OF2.reshape(-1, K, K)
+        A = self._masked_f2(s)
         b = s.Y @ s.mf
         log_pi = self._log_pi(s)
         s.updates += 1
@@ -111,7 +109,7 @@ class SpikeSlabGP(GPFactorModel):
         self._set_moments(s)
 
     def _update_loading(self, s, j, A, b, log_pi, hold=False):
-        """The optimal q(h_nj, what_nj) for all n, the other loadings fixed (A = OF2 as [N, K, K],
+        """The optimal q(h_nj, what_nj) for all n, the other loadings fixed (A = _masked_f2 [N, K, K],
         b = Y mf)."""
         beta, gamma = s.beta, s.gamma[j]
         mw = s.omega * s.m_hat

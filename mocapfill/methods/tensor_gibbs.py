@@ -42,6 +42,7 @@ import numpy as np
 
 from ..errors import MethodError
 from . import Completion, Method, gaussian_chain, positive
+from .packed import packed_outer, unpack
 
 
 # ---------------------------------------------------------------- sampling primitives
@@ -99,21 +100,6 @@ def sample_matrix_normal_regression(Yt, Xt, M0, K0, W0_inv, nu0, rng, extra_scat
 
 def _spd_inverse(A):
     return np.linalg.inv(0.5 * (A + A.T))
-
-
-def packed_outer(U: np.ndarray) -> np.ndarray:
-    """The K(K+1)/2 distinct entries of u u^T for every row u of U [X, K]. Products of packed
-    outer products are packed Hadamard products: (a a^T o b b^T) = (a o b)(a o b)^T."""
-    iu, ju = np.triu_indices(U.shape[1])
-    return U[:, iu] * U[:, ju]
-
-
-def unpack(packed: np.ndarray, K: int) -> np.ndarray:
-    iu, ju = np.triu_indices(K)
-    out = np.empty(packed.shape[:-1] + (K, K))
-    out[..., iu, ju] = packed
-    out[..., ju, iu] = packed
-    return out
 
 
 # ---------------------------------------------------------------- the samplers
