@@ -102,7 +102,9 @@ def run_cell(recordings: list[Recording], method_name: str, params: dict, ratio:
         names = sorted(set(options.classes))
         members = {c: [j for j, k in enumerate(options.classes) if k == c] for c in names}
         row["mtl"] = {c: _class_rmse(np.concatenate([errors[j] for j in members[c]])) / scale for c in names}
-        if options.stl:
+        if options.stl and method.independent_sequences:
+            row["stl"] = dict(row["mtl"])  # a class fitted alone is the same per-sequence fits
+        elif options.stl:
             row["stl"] = {}
             for i, c in enumerate(names):
                 idx = members[c]

@@ -7,6 +7,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from . import methods
 from .outputs import write_json, write_text
 
 ALPHA = 0.05
@@ -126,7 +127,12 @@ def render_summary(summary: dict) -> str:
         if classes["stl"]:
             lines += ["", "## Single-task (STL) against multi-task (MTL) learning, RMSE per class",
                       "", "Normalised by the joint set's standard deviation, so STL and MTL share one scale "
-                      "(thesis Table 6.6).", ""] + head
+                      "(thesis Table 6.6).", ""]
+            alone = [m for m in summary["methods"] if methods.get(m).independent_sequences]
+            if alone:
+                lines += [f"{', '.join(alone)} fill each sequence from that sequence alone: fitting a class "
+                          "alone gives the same fills, so they are not refitted and STL equals MTL.", ""]
+            lines += head
             for m in summary["methods"]:
                 for c in classes["names"]:
                     for kind in ("stl", "mtl"):

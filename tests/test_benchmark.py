@@ -5,7 +5,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mocapfill import benchmark, report
+from mocapfill import benchmark, methods, report
 from mocapfill.errors import InputError, UsageError
 
 from conftest import ROOT, fixture, run_cli
@@ -135,3 +135,26 @@ def test_scheduler_that_does_not_answer(tmp_path):
     r = run_cli("benchmark", fixture("cmu_85_02_200.c3d"), "--methods", "interp", "--ratios", "0.5",
                 "--repetitions", "2", "-o", tmp_path / "b", "--scheduler", "tcp://127.0.0.1:9")
     assert r.returncode == 2 and "--scheduler" in r.stderr
+
+
+@pytest.mark.parametrize("name", ["interp", "spline", "local"])
+def test_a_class_alone_gets_the_fills_of_the_joint_fit_for_per_sequence_methods(name):
+    """--stl does not refit methods marked independent_sequences: check that refitting one
+    recording alone (its own normalisation) gives the fills it gets beside another."""
+    from mocapfill import formats, pipeline
+    assert methods.get(name).independent_sequences
+    recs = pipeline.match_markers([formats.read(fixture("hdm_mm_200.c3d")), formats.read(fixture("cmu_85_02_200.c3d"))],
+                                  common=True)
+    rng = np.random.default_rng(5)
+    damaged = []
+    for r in recs:
+        v = r.values.copy()
+        gone = rng.random(v.shape[:2]) < 0.3
+        gone[:5] = gone[-5:] = False
+        v[gone] = np.nan
+        damaged.append(v)
+    processing = pipeline.Processing(segment_seconds=0.25)
+    joint = pipeline.complete(recs, damaged, methods.get(name)(), np.random.default_rng(0), processing)
+    alone = pipeline.complete(recs[:1], damaged[:1], methods.get(name)(), np.random.default_rng(0), processing)
+    gaps = np.isnan(damaged[0])
+    np.testing.assert_allclose(alone.values[0][gaps], joint.values[0][gaps], rtol=1e-9, atol=1e-6)

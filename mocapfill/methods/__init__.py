@@ -60,6 +60,7 @@ class Method:
     version = 1          # bump when results change, so stored benchmark cells are recomputed
     reference = ""
     single_trial = False  # works on one trial at its native rate: repair skips segmenting/resampling
+    independent_sequences = False  # each sequence's fill depends on that sequence alone (in data units)
     has_variance = False  # returns Completion.variance (posterior variances of the fills)
 
     def __init_subclass__(cls, **kwargs):

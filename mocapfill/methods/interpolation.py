@@ -62,6 +62,7 @@ class Interpolation(Method):
     name = "interp"
     summary = "Discrete Laplace (inpaint_nans-style) interpolation along time, linear extrapolation at the ends"
     reference = "thesis 6.3.1.1, 'Interpolation'"
+    independent_sequences = True  # (affine in the data: normalising commutes with it)
 
     def __init__(self):
         pass

@@ -336,6 +336,7 @@ class Local(Method):
     reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
     single_trial = True
     has_variance = True
+    independent_sequences = True  # (each sequence in data units)
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
                  weighting: str = "marker", factors: int = 0):

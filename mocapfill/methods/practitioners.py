@@ -341,6 +341,7 @@ class Spline(Method):
     summary = "Per-coordinate cubic (or PCHIP) spline across each gap, linear extrapolation at the ends"
     reference = "the gap fill of commercial capture software"
     single_trial = True
+    independent_sequences = True  # (affine in the data: normalising commutes with it)
 
     def __init__(self, kind: str = "cubic"):
         if kind not in ("cubic", "pchip"):
