@@ -185,3 +185,35 @@ def test_factor_leave_out_by_woodbury_equals_a_direct_posterior():
     direct = model.predict(X, drop=cols)[:, cols]
     assert np.allclose(FF.LeaveOut.of(model, X).predict(cols, 0, len(X)), direct, atol=1e-10)
     assert np.allclose(FF.LeaveOut.of(model, X).predict(cols, 100, 150), direct[100:150], atol=1e-10)
+
+
+def test_reachable_rules_out_a_fill_faster_than_any_marker():
+    x = np.zeros((10, 3))
+    x[:, 0] = np.arange(10.0)  # 1 unit per frame
+    x[3:7] = np.nan
+    line = np.stack([np.arange(3.0, 7.0), np.zeros(4), np.zeros(4)], axis=1)
+    assert L.reachable(line, x, 3, 7, speed=1.0)
+    jump = line.copy()
+    jump[1, 1] = 5.0  # 5 units off the path, 2 frames from either end
+    assert not L.reachable(jump, x, 3, 7, speed=2.0)
+    assert L.reachable(jump, x, 3, 7, speed=3.0)
+    assert L.reachable(jump, x, 3, 7, speed=np.inf)
+    assert L.max_speed(x.reshape(10, 1, 3), ~np.isnan(x).any(axis=1)[:, None]) == pytest.approx(1.0)
+
+
+def test_no_fill_lands_where_no_marker_could_reach():
+    """A 20-frame benchmark sequence (fixtures/local_blowup.npz) where the weighted PCA, fitted on
+    a few frames, put a marker 45 m from its gap ends: every fill must now stay within twice the
+    fastest observed marker speed of the gap's ends, and its error within the sequence's scale."""
+    data = np.load(fixture("local_blowup.npz"))
+    X, truth = data["damaged"], data["truth"]
+    result = L.local_fill(X)
+    P = X.reshape(len(X), -1, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    speed = L.SPEED_MARGIN * L.max_speed(P, seen)
+    filled = result.values.reshape(P.shape)
+    for i, s, e in L.gaps_of(~seen):
+        assert L.reachable(filled[s:e, i], P[:, i], s, e, speed) or np.isnan(filled[s:e, i]).all()
+    error = np.linalg.norm((result.values - truth).reshape(P.shape), axis=2)[~seen]
+    assert np.nanmax(error) < 600.0  # mm; 44 952 before the check, 300 with it
+    assert np.sqrt(np.nanmean(error ** 2)) < 150.0  # 78 with it

@@ -35,6 +35,7 @@ from .practitioners import Spline, pmm_predictions
 
 # pretend gaps used to score a predictor around each real gap (each side, nearest first)
 PRETEND_GAPS = 3
+SPEED_MARGIN = 2.0  # a fill may move twice as fast as the fastest marker seen in the trial
 
 
 @dataclasses.dataclass
@@ -97,6 +98,29 @@ def _bridge_fill(r: np.ndarray, s: int, e: int) -> np.ndarray | None:
     if before.size or after.size:
         return np.repeat(r[before[-1] if before.size else after[0]][None], e - s, axis=0)
     return None
+
+
+def max_speed(P: np.ndarray, seen: np.ndarray) -> float:
+    """The largest distance any marker moves between two consecutive frames where it is seen
+    (inf when no marker is seen twice in a row: then nothing is ruled out)."""
+    both = seen[1:] & seen[:-1]
+    if not both.any():
+        return np.inf
+    return float(np.linalg.norm(P[1:] - P[:-1], axis=2)[both].max())
+
+
+def reachable(fill: np.ndarray, x: np.ndarray, s: int, e: int, speed: float) -> bool:
+    """Whether a marker moving at most `speed` per frame could follow `fill` [e-s, 3] across the gap
+    s..e-1 of its positions x [frames, 3]: within speed * k of the last position before the gap and
+    of the first after it, k frames away."""
+    if not np.isfinite(speed):
+        return True
+    k = np.arange(1, e - s + 1)
+    if s > 0 and np.isfinite(x[s - 1]).all() and (np.linalg.norm(fill - x[s - 1], axis=1) > speed * k).any():
+        return False
+    if e < len(x) and np.isfinite(x[e]).all() and (np.linalg.norm(fill - x[e], axis=1) > speed * k[::-1]).any():
+        return False
+    return True
 
 
 def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
@@ -230,6 +254,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
     finite = spread[np.isfinite(spread)]
     floor = 1e-3 * (np.median(finite) if finite.size else 0.0) + 1e-12  # a rigid pair's weight stays finite
     pca_pred = _pca_predictions(X, ~seen) if pca else None
+    top_speed = SPEED_MARGIN * max_speed(P, seen)
     # out-of-sample PCA predictions for the pretend gaps
     pca_check = _pca_predictions(X, ~seen, folds=_folds(F)) if pca else None
     found = []  # per gap: (marker, start, stop, {predictor: (fill, pretend-gap MSE or None)})
@@ -260,6 +285,9 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
                 check = np.where(folds[a:b, None], checks[0].predict(cols, a, b), checks[1].predict(cols, a, b))
                 options["factors"] = (pred[s - a:e - a] + correction + origin[s:e, cols],
                                       pretend_error(data - check, s - a, e - a, reach))
+        # a predictor whose fill no marker of this trial could reach from the gap's ends in time is
+        # dropped (a PCA regression on a few frames can put a marker metres away)
+        options = {name: o for name, o in options.items() if reachable(o[0], P[:, i], s, e, top_speed)}
         # no neighbour-based predictor applies: the plain line across the gap (the same bridge on
         # the positions themselves). Weighing it against the others by pretend-gap errors made
         # the fills worse on the shared trials, so it is a fallback only.
@@ -334,6 +362,7 @@ class Local(Method):
     summary = ("Each gap from its surroundings: rigid-neighbour frame and weighted PCA, corrected to meet "
                "the data at both ends, weighted by their errors on nearby pretend gaps")
     reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
+    version = 2  # 2: fills no marker could reach in time are dropped
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
