@@ -162,3 +162,35 @@ def test_batched_posteriors_match_dense_inverses():
     cov_all, mean_all, logdet_all = _solve_batch(packed, rhs[:distinct], K, scale, diagonal)
     np.testing.assert_allclose(cov_all, np.linalg.inv(prec), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(logdet_all, -np.linalg.slogdet(prec)[1], rtol=1e-9, atol=1e-12)
+
+
+def warped_factor_data(seed, N=20, T=40, D=9, K=3, noise=0.05, missing=0.6):
+    """Sequences mixing K factors that are sinusoids of a warped time: slow, then fast, then slow
+    (a tanh warp), so no stationary kernel in t suits them but an SE kernel on a latent X does."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, T)
+    factors = []
+    for j in range(K):
+        centre, sharp = rng.uniform(0.3, 0.7), rng.uniform(8, 15)
+        g = np.tanh(sharp * (t - centre))
+        g = (g - g[0]) / (g[-1] - g[0])
+        factors.append(np.sin(2 * np.pi * (2 + j) * g + rng.uniform(0, 2 * np.pi)))
+    clean = np.einsum("nk,tk,kd->ntd", rng.normal(size=(N, K)), np.array(factors).T, rng.normal(size=(K, D))) / np.sqrt(K)
+    removed = rng.random(clean.shape) < missing
+    return clean, np.where(removed, np.nan, clean + noise * rng.normal(size=clean.shape)), removed
+
+
+def test_gpds_prior_helps_on_factors_warped_in_time():
+    """The thesis's claim for the GPDS prior, where its premise holds: with factors whose speed
+    changes over time, Multi-GPDS fills below Multi-GP (here 0.049 against 0.055 over 4 data
+    sets, 60 % missing; 3 of 4 below), both near the noise level (0.05) and far below interp."""
+    rmse = {"mgpds": [], "multigp": [], "interp": []}
+    for seed in range(4):
+        clean, Y, removed = warped_factor_data(seed)
+        for name in rmse:
+            model = methods.get(name)() if name == "interp" else methods.get(name)(n_factors=6)
+            fill = model.fit(Y, np.random.default_rng(seed)).mean
+            rmse[name].append(float(np.sqrt(np.mean((fill - clean)[removed] ** 2))))
+    mean = {k: np.mean(v) for k, v in rmse.items()}
+    assert mean["mgpds"] < 0.95 * mean["multigp"], rmse
+    assert mean["mgpds"] < 0.08 and mean["interp"] > 5 * mean["mgpds"], rmse
