@@ -533,13 +533,19 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
 
 def _two_threads(work, n: int):
     """work(slice) over range(n), split in two threads when that is worth it (numpy's batched
-    LAPACK and einsum loops release the GIL: two threads on two cores)."""
-    if n < 2 * CHUNK:
+    LAPACK and einsum loops release the GIL: two threads on two cores), and not inside a task
+    that shares the cores with others (parallel.py gives those one BLAS thread)."""
+    if n < 2 * CHUNK or _blas_threads() <= 1:
         work(slice(0, n))
         return
     from concurrent.futures import ThreadPoolExecutor
     with ThreadPoolExecutor(2) as pool:
         list(pool.map(work, (slice(0, n // 2), slice(n // 2, n))))
+
+
+def _blas_threads() -> int:
+    from threadpoolctl import threadpool_info
+    return max((lib.get("num_threads", 1) for lib in threadpool_info() if lib.get("user_api") == "blas"), default=1)
 
 
 def _buffer(buffers: dict, name: str, shape: tuple) -> np.ndarray:
