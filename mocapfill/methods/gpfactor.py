@@ -477,20 +477,19 @@ CHUNK = 256  # precisions per batched LAPACK call: temporaries of 8 MB are reuse
 # where whole-stack temporaries (200 MB at the thesis's size) cost a page fault per 4 kB every time
 
 
-def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0, diagonal=None, rows=None,
+def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0, diagonal=None,
                  inverse=None, buffers: dict | None = None, packed_out: bool = False):
     """Gaussian posteriors from their precisions: covariances, means (cov @ rhs) and
     log-determinants of the covariances.
 
-    The precisions are scale * packed[rows] with `diagonal` added (packed rows, packed.py); with
+    The precisions are scale * packed with `diagonal` added (packed rows, packed.py); with
     `inverse`, they are the distinct ones and row x of the result uses precision inverse[x] (the
     coordinates of a marker share their observation pattern). The covariances come back as
     [X, K, K]; with `packed_out`, packed [X, K(K+1)/2], followed by the packed second moments
     m m^T + S, made while each block is in cache. `buffers` keeps the big outputs from one call to
     the next (the caller must be done with the previous ones)."""
-    rows = np.arange(len(packed)) if rows is None else rows
     buffers = {} if buffers is None else buffers
-    n, X, P = len(rows), len(rhs), K * (K + 1) // 2
+    n, X, P = len(packed), len(rhs), K * (K + 1) // 2
     cov = _buffer(buffers, "cov", (n, K, K))
     if packed_out:
         cov_packed, second = _buffer(buffers, "cov_packed", (X, P)), _buffer(buffers, "second", (X, P))
@@ -508,7 +507,7 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
     def factor(part):
         for start in range(part.start, part.stop, CHUNK):
             block = slice(start, min(start + CHUNK, part.stop))
-            prec = scale * np.take(packed, rows[block], axis=0)
+            prec = scale * packed[block]
             if diagonal is not None:
                 prec[:, on_diagonal] += diagonal
             prec = unpack(prec, K)
