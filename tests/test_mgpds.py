@@ -161,6 +161,7 @@ def test_batched_posteriors_match_dense_inverses():
             np.testing.assert_allclose(out[3], packed_second_moments(mean, cov), rtol=1e-9, atol=1e-12)
     cov_all, mean_all, logdet_all = _solve_batch(packed, rhs[:distinct], K, scale, diagonal)
     np.testing.assert_allclose(cov_all, np.linalg.inv(prec), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(mean_all, np.linalg.solve(prec, rhs[:distinct, :, None])[..., 0], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(logdet_all, -np.linalg.slogdet(prec)[1], rtol=1e-9, atol=1e-12)
 
 
@@ -187,10 +188,10 @@ def test_gpds_prior_helps_on_factors_warped_in_time():
     rmse = {"mgpds": [], "multigp": [], "interp": []}
     for seed in range(4):
         clean, Y, removed = warped_factor_data(seed)
-        for name in rmse:
+        for name, values in rmse.items():
             model = methods.get(name)() if name == "interp" else methods.get(name)(n_factors=6)
             fill = model.fit(Y, np.random.default_rng(seed)).mean
-            rmse[name].append(float(np.sqrt(np.mean((fill - clean)[removed] ** 2))))
+            values.append(float(np.sqrt(np.mean((fill - clean)[removed] ** 2))))
     mean = {k: np.mean(v) for k, v in rmse.items()}
     assert mean["mgpds"] < 0.95 * mean["multigp"], rmse
     assert mean["mgpds"] < 0.08 and mean["interp"] > 5 * mean["mgpds"], rmse
