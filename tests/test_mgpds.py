@@ -56,6 +56,32 @@ def test_bound_never_decreases(name):
     assert values[-1] > values[0]
 
 
+@pytest.mark.parametrize("name", ["mgpds", "multigp", "ssgp"])
+def test_a_hyper_parameter_round_that_lowers_the_bound_is_undone(name):
+    """Force every round's hyper-parameters to an extreme (as L-BFGS reached on HDM05 segments,
+    where round-off in an ill-conditioned K_MM made the bound fall by 6e5): the round must be
+    undone and the bound must never fall; without the forcing nothing is undone."""
+    clean, Y, rng = model_data(1)
+    Y[rng.random(Y.shape) < 0.5] = np.nan
+    kwargs = dict(n_factors=5, max_iter=12, n_freq=3, n_inducing=5)
+    honest = methods.get(name)(**kwargs).fit(Y, np.random.default_rng(0))
+    assert honest.info["hyper_rounds_undone"] == 0
+    model = methods.get(name)(**kwargs)
+
+    def extreme(s):
+        for prior in s.priors:
+            theta = prior.pack()
+            theta[:4] = 11.5  # log variances and length-scales near the box's edge
+            prior.set(theta)
+            s.stats[s.priors.index(prior)] = prior.statistics()
+
+    model._optimise_hyper = extreme
+    forced = model.fit(Y, np.random.default_rng(0))
+    trace = np.array(forced.trace)
+    assert forced.info["hyper_rounds_undone"] >= 1
+    assert np.diff(trace).min() > -1e-8 * np.abs(trace).max()
+
+
 def test_bound_never_decreases_on_real_data():
     from mocapfill import formats, masking, pipeline
     from conftest import fixture

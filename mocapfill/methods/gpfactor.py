@@ -179,6 +179,11 @@ class _State:
     pass
 
 
+# the big parts of the state a hyper-parameter round leaves alone (not copied to undo one)
+_UNTOUCHED_BY_HYPER = {"O", "Y", "mw", "Sw", "mf", "Sf", "F2", "OW2", "buffers", "pattern_sum", "pattern_first",
+                       "pattern_of", "weights", "logdet_w", "logdet_f", "priors"}
+
+
 class GPFactorModel(Method):
     """The shared VB skeleton; subclasses choose the factor prior."""
 
@@ -393,6 +398,27 @@ class GPFactorModel(Method):
                 prior.set(result.x)
                 s.stats[j] = prior.statistics()
 
+    def _hyper_round(self, s):
+        """Eqs. 6.43-6.45, then q(u) and the precisions again; the round is undone when the full
+        bound came out lower. Each factor's step improves its collapsed objective, which equals
+        its part of the bound only while K_MM is well conditioned: at the box's extremes (kernel
+        variances of 1e5, length-scales of 1e5 on [0, 1], seen on HDM05 segments) round-off made
+        a 'better' step cost the bound 6e5 nats."""
+        before = self.bound(s)
+        thetas = [prior.pack() for prior in s.priors]
+        # everything the round may change: the priors (by their parameters), q(u), the precisions
+        saved = {k: v.copy() if isinstance(v, (np.ndarray, list)) else v
+                 for k, v in vars(s).items() if k not in _UNTOUCHED_BY_HYPER}
+        self._optimise_hyper(s)
+        self._update_u(s)
+        self._update_precisions(s)
+        after = self.bound(s)
+        if not (np.isfinite(after) and after >= before - 1e-9 * abs(before)):
+            for prior, theta in zip(s.priors, thetas):
+                prior.set(theta)
+            vars(s).update(saved)
+            s.hyper_rounds_undone = getattr(s, "hyper_rounds_undone", 0) + 1
+
     # ---- the bound: likelihood + loadings part + factors part + beta
     def bound(self, s) -> float:
         """The variational lower bound (constants dropped)."""
@@ -441,9 +467,7 @@ class GPFactorModel(Method):
                 if monitor:
                     monitor(step.__name__, s)
             if self.n_gd and it % self.n_freq == 0:
-                self._optimise_hyper(s)
-                self._update_u(s)
-                self._update_precisions(s)
+                self._hyper_round(s)
                 if monitor:
                     monitor("_optimise_hyper", s)
             trace.append(self.bound(s))
@@ -457,7 +481,8 @@ class GPFactorModel(Method):
         return Completion(mean=mean, variance=np.maximum(variance, 0.0), trace=trace,
                           info={"iterations": len(trace), "converged": converged, "beta": s.beta,
                                 "gamma": s.gamma.copy(), "loadings": s.mw.copy(),
-                                "objective": "variational lower bound", **self._extra_info(s)})
+                                "objective": "variational lower bound",
+                                "hyper_rounds_undone": getattr(s, "hyper_rounds_undone", 0), **self._extra_info(s)})
 
     def _extra_info(self, s) -> dict:
         return {}
@@ -611,6 +636,7 @@ class VBMC(GPFactorModel):
 
 
 class MultiGPDS(GPFactorModel):
+    version = 2  # 2: a hyper-parameter round that lowers the bound is undone
     name = "mgpds"
     summary = "Multi-GPDS: shared dictionary of GPDS factors, variational Bayes (thesis ch. 6)"
     reference = "thesis section 6.2"
@@ -618,6 +644,7 @@ class MultiGPDS(GPFactorModel):
 
 
 class MultiGP(GPFactorModel):
+    version = 2  # 2: a hyper-parameter round that lowers the bound is undone
     name = "multigp"
     summary = "Multi-GP: the Multi-GPDS with plain GP priors in time on the factors"
     reference = "thesis section 6.3.1.1"

@@ -50,7 +50,7 @@ class SpikeSlabGP(GPFactorModel):
     summary = "SS-GP: spike-and-slab loadings, GP factors in time (Titsias & Lazaro-Gredilla 2011)"
     reference = "Titsias & Lazaro-Gredilla, NIPS 2011; thesis section 6.3.1.1"
     prior_class = TimeGPPrior
-    version = 2  # the warm-up of the gates
+    version = 3  # 2: the warm-up of the gates; 3: a hyper-parameter round that lowers the bound is undone
 
     def __init__(self, n_factors: int = 64, n_inducing: int = 10, max_iter: int = 100, tol: float = 1e-5,
                  n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
