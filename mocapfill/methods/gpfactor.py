@@ -282,8 +282,8 @@ class GPFactorModel(Method):
         return s.F2
 
     def _masked_f2(self, s):
-        """Eq. 6.22's sum of <f_ti f_ti^T> over the (t, i) sequence n observes: [N, Nh, Nh]
-        (the bounding BLAS product, on packed moments)."""
+        """Eq. 6.22's sum of <f_ti f_ti^T> over the (t, i) sequence n observes, unpacked:
+        [N, Nh, Nh] (for the sparse-loading models' per-factor updates)."""
         return unpack(s.O @ self._second_moments_f(s), s.K)
 
     def _masked_w2(self, s):
@@ -299,7 +299,8 @@ class GPFactorModel(Method):
     def _update_w(self, s):
         """Eqs. 6.19-6.23: V_n = beta sum_obs <f f^T>, c_n = beta sum_obs y <f>."""
         c = s.beta * (s.Y @ s.mf)
-        s.Sw, s.mw, s.logdet_w = _solve_batch(s.O @ self._second_moments_f(s), c, s.K, s.beta, s.gamma)
+        masked = s.O @ self._second_moments_f(s)  # eq. 6.22, packed: the bounding BLAS product
+        s.Sw, s.mw, s.logdet_w = _solve_batch(masked, c, s.K, s.beta, s.gamma)
 
     def _update_f(self, s):
         """Eqs. 6.24-6.28 (L_ti, z_ti for the ERRATA's L_n, z_n)."""
