@@ -376,6 +376,14 @@ class GPFactorModel(Method):
 
     # ---- hyper-parameters
     def _optimise_hyper(self, s):
+        # one BLAS thread: every product here is M x M or T x T; with a threaded BLAS, L-BFGS-B's
+        # many tiny BLAS calls wait for busy cores (a round 2.6 times slower at the thesis's size
+        # while another process ran; the same time on an idle machine)
+        from threadpoolctl import threadpool_limits
+        with threadpool_limits(limits=1):
+            self._optimise_each_factor(s)
+
+    def _optimise_each_factor(self, s):
         F3 = s.mf.reshape(s.T, s.D, s.K)
         for j, prior in enumerate(s.priors):
             eta = float(s.eta[j])
