@@ -180,7 +180,7 @@ class _State:
 
 
 # the big parts of the state a hyper-parameter round leaves alone (not copied to undo one)
-_UNTOUCHED_BY_HYPER = {"O", "Y", "mw", "Sw", "mf", "Sf", "F2", "OW2", "buffers", "pattern_sum", "pattern_first",
+_UNTOUCHED_BY_HYPER = {"O", "Y", "mw", "Sw", "mf", "Sf", "F2", "OW2", "buffers", "pattern_sum", "pattern_first", "O_patterns",
                        "pattern_of", "weights", "logdet_w", "logdet_f", "priors"}
 
 
@@ -221,6 +221,7 @@ class GPFactorModel(Method):
         s.nobs = s.O.sum()
         s.weights = inner_weights(K)  # second moments are kept packed (packed.py)
         s.buffers = {}
+        s.hyper_rounds_undone = 0
         _, first, inverse = np.unique(s.O.T, axis=0, return_index=True, return_inverse=True)
         # columns (t, i) observed in the same sequences share the masked sum of eq. 6.27 and so the
         # precision of q(f_ti): the coordinates of a marker always do
@@ -228,6 +229,7 @@ class GPFactorModel(Method):
         if s.pattern_of is not None:
             s.pattern_sum = scipy.sparse.csr_matrix((np.ones(T * D), (s.pattern_of, np.arange(T * D))),
                                                     shape=(len(first), T * D))
+            s.O_patterns = np.take(s.O, first, axis=1)  # one column per distinct pattern
         if s.nobs == 0:
             raise MethodError(f"{self.name}: nothing is observed")
         # PCA start on the zero-filled matrix (0 = the normalised mean)
@@ -289,7 +291,7 @@ class GPFactorModel(Method):
     def _masked_w2(self, s):
         """Eq. 6.27's sum of <w_n w_n^T> over the sequences that observe (t, i), packed:
         [TD, Nh(Nh+1)/2], or one row per distinct observation pattern (s.pattern_of)."""
-        O = s.O if s.pattern_first is None else np.take(s.O, s.pattern_first, axis=1)
+        O = s.O if s.pattern_first is None else s.O_patterns
         return O.T @ packed_second_moments(s.mw, s.Sw)
 
     def _masked_w2_rows(self, s):
@@ -412,7 +414,7 @@ class GPFactorModel(Method):
         bound came out lower. Each factor's step improves its collapsed objective, which equals
         its part of the bound only while K_MM is well conditioned: at the box's extremes (kernel
         variances of 1e5, length-scales of 1e5 on [0, 1], seen on HDM05 segments) round-off made
-        a 'better' step cost the bound 6e5 nats."""
+        a 'better' step cost the bound 6e5 nats. Returns the bound of the state it leaves."""
         before = self.bound(s)
         thetas = [prior.pack() for prior in s.priors]
         # everything the round may change: the priors (by their parameters), q(u), the precisions
@@ -422,11 +424,13 @@ class GPFactorModel(Method):
         self._update_u(s)
         self._update_precisions(s)
         after = self.bound(s)
-        if not (np.isfinite(after) and after >= before - 1e-9 * abs(before)):
-            for prior, theta in zip(s.priors, thetas):
-                prior.set(theta)
-            vars(s).update(saved)
-            s.hyper_rounds_undone = getattr(s, "hyper_rounds_undone", 0) + 1
+        if np.isfinite(after) and after >= before - 1e-9 * abs(before):
+            return after
+        for prior, theta in zip(s.priors, thetas):
+            prior.set(theta)
+        vars(s).update(saved)
+        s.hyper_rounds_undone += 1
+        return before
 
     # ---- the bound: likelihood + loadings part + factors part + beta
     def bound(self, s) -> float:
@@ -476,10 +480,12 @@ class GPFactorModel(Method):
                 if monitor:
                     monitor(step.__name__, s)
             if self.n_gd and it % self.n_freq == 0:
-                self._hyper_round(s)
+                value = self._hyper_round(s)
                 if monitor:
                     monitor("_optimise_hyper", s)
-            trace.append(self.bound(s))
+            else:
+                value = self.bound(s)
+            trace.append(value)
             if len(trace) > 1 and abs(trace[-1] - trace[-2]) <= self.tol * abs(trace[-2]):
                 converged = True
                 break
@@ -491,7 +497,7 @@ class GPFactorModel(Method):
                           info={"iterations": len(trace), "converged": converged, "beta": s.beta,
                                 "gamma": s.gamma.copy(), "loadings": s.mw.copy(),
                                 "objective": "variational lower bound",
-                                "hyper_rounds_undone": getattr(s, "hyper_rounds_undone", 0), **self._extra_info(s)})
+                                "hyper_rounds_undone": s.hyper_rounds_undone, **self._extra_info(s)})
 
     def _extra_info(self, s) -> dict:
         return {}
