@@ -187,21 +187,29 @@ def plot_rmse(summary: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     from .formats import atomic_path
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=110)
     ratios = summary["ratios"]
-    for m in summary["methods"]:
+    many = len(summary["methods"]) > 6
+    fig, ax = plt.subplots(figsize=(8.4 if many else 6.4, 4.6), dpi=110)
+    # more methods than a colour cycle has colours: colour and marker together tell lines apart
+    colours = plt.get_cmap("tab20" if len(summary["methods"]) > 10 else "tab10").colors
+    shapes = "osD^vP*Xph<>"
+    for i, m in enumerate(summary["methods"]):
         # a point where the method left most removed values unfilled is not drawn (as in the table)
         shown = [summary["cells"]["unfilled"][m][str(r)]["mean"] <= 0.5 for r in ratios]
         means = [summary["cells"]["rmse"][m][str(r)]["mean"] if ok else np.nan for r, ok in zip(ratios, shown)]
         stds = [summary["cells"]["rmse"][m][str(r)]["std"] if ok else np.nan for r, ok in zip(ratios, shown)]
         if not any(shown):
             continue
-        ax.errorbar([100 * r for r in ratios], means, yerr=stds, marker="o", capsize=3, label=m)
+        ax.errorbar([100 * r for r in ratios], means, yerr=stds, marker=shapes[i % len(shapes)], markersize=5,
+                    capsize=3, color=colours[i % len(colours)], label=m)
     ax.set_xlabel("missing data ratio (%)")
     ax.set_ylabel("RMSE (normalised units)")
     ax.set_title("Reconstruction error over the removed entries")
     ax.grid(alpha=0.3)
-    ax.legend(loc="best", fontsize="small")
+    if many:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize="small")
+    else:
+        ax.legend(loc="best", fontsize="small")
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
