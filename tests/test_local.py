@@ -103,6 +103,28 @@ def test_heavy_damage_is_filled_completely_in_passes():
     assert np.sqrt(np.nanmean((result.values - truth) ** 2)) < 1.0
 
 
+def test_gaps_no_pass_can_fill_get_the_line_across_them():
+    # each marker is seen on 12 of 60 frames only, the six windows staggered: no gap has three
+    # neighbours observed throughout it and no frame is complete, so the neighbour passes fill
+    # nothing; version 2 stopped there and left every gap empty
+    truth = rigid_body_trial(frames=60, markers=6, seed=2)
+    X = truth.copy()
+    for m in range(6):
+        seen = np.zeros(60, dtype=bool)
+        seen[10 * m:10 * m + 12] = True
+        X[~seen, 3 * m:3 * m + 3] = np.nan
+    first = L._local_pass(X, 6, 2.0, 3.0, True, "marker", None, line=False)
+    assert np.isnan(first.values[np.isnan(X)]).all()
+    result = L.local_fill(X)
+    assert not np.isnan(result.values).any() and result.covered == result.gaps == 10
+    np.testing.assert_array_equal(result.values[~np.isnan(X)], X[~np.isnan(X)])
+    P = X.reshape(60, 6, 3)
+    for m in range(6):  # the line across each gap (held at a trial end), exactly
+        for s, e in [(0, 10 * m), (10 * m + 12, 60)]:
+            if e > s:
+                np.testing.assert_allclose(result.values[s:e, 3 * m:3 * m + 3], L._bridge_fill(P[:, m], s, e))
+
+
 def test_beats_predict_missing_markers_on_a_real_excerpt():
     """HDM05 excerpt (200 frames, 44 markers): four markers lose 40-frame stretches while the
     others are seen; both methods fill the same gaps, `local` must be clearly closer."""

@@ -212,14 +212,17 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
         frame_model = (full, checks, folds, origin)
     args = (neighbours, power, reach_factor, pca, weighting, frame_model)
     result = _local_pass(X, *args, line=False)
+    stalled = not (np.isnan(X) & ~np.isnan(result.values)).any()
     for k in range(passes):
-        last = k == passes - 1 or not np.isnan(result.values).any()
+        # the line goes in on the last pass, or as soon as a pass fills nothing new (the same
+        # input gives the same pass again; version 2 stopped there and left those gaps empty)
+        last = k == passes - 1 or stalled or not np.isnan(result.values).any()
         more = _local_pass(result.values, *args, line=last)
         newly = np.isnan(result.values) & ~np.isnan(more.values)
         result.sd = np.where(newly, more.sd, result.sd)
-        progress = newly.any()
+        stalled = not newly.any()
         result.values = more.values
-        if last or not progress and k:
+        if last:
             break
     result.gaps, result.covered = _gap_counts(X, result.values)
     return result
@@ -362,7 +365,7 @@ class Local(Method):
     summary = ("Each gap from its surroundings: rigid-neighbour frame and weighted PCA, corrected to meet "
                "the data at both ends, weighted by their errors on nearby pretend gaps")
     reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
-    version = 2  # 2: fills no marker could reach in time are dropped
+    version = 3  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
