@@ -177,18 +177,52 @@ def test_batched_posteriors_match_dense_inverses():
     cov = np.linalg.inv(prec)[inverse]
     mean = np.einsum("xij,xj->xi", cov, rhs)
     logdet = -np.linalg.slogdet(prec)[1][inverse]
+    variances = np.einsum("xii->xi", cov)
     for packed_out in (False, True):
         out = _solve_batch(packed, rhs, K, scale, diagonal, inverse=inverse, packed_out=packed_out)
-        got = unpack(out[0], K) if packed_out else out[0]
-        np.testing.assert_allclose(got, cov, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(out[0], variances if packed_out else cov, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(out[1], mean, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(out[2], logdet, rtol=1e-9, atol=1e-12)
         if packed_out:
             np.testing.assert_allclose(out[3], packed_second_moments(mean, cov), rtol=1e-9, atol=1e-12)
+    # one row per precision (the second moments made in the factorising pass)
     cov_all, mean_all, logdet_all = _solve_batch(packed, rhs[:distinct], K, scale, diagonal)
     np.testing.assert_allclose(cov_all, np.linalg.inv(prec), rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(mean_all, np.linalg.solve(prec, rhs[:distinct, :, None])[..., 0], rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(logdet_all, -np.linalg.slogdet(prec)[1], rtol=1e-9, atol=1e-12)
+    var_all, mean_all, logdet_all, second_all = _solve_batch(packed, rhs[:distinct], K, scale, diagonal, packed_out=True)
+    np.testing.assert_allclose(var_all, np.einsum("xii->xi", np.linalg.inv(prec)), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(second_all, packed_second_moments(mean_all, np.linalg.inv(prec)), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(logdet_all, -np.linalg.slogdet(prec)[1], rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("use_lapack", [True, False])
+def test_spd_factor_solve_invert_against_dense(use_lapack):
+    """spd.py's in-place Cholesky solve and inverse (the ctypes LAPACK loop and numpy's stand-in)
+    against numpy, with rows of right-hand sides shared, a matrix owning no rows, only the upper
+    triangles read (garbage below), and a clear error for a matrix that is not positive definite."""
+    from mocapfill.methods import spd
+    if use_lapack:
+        assert spd.lapack_available()  # SciPy's cython_lapack pointers: the fast path is the one CI tests
+    rng = np.random.default_rng(8)
+    n, K = 9, 7
+    A = rng.normal(size=(n, K, K + 3))
+    prec = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(K)
+    counts = np.array([1, 3, 0, 2, 1, 1, 4, 1, 2])
+    starts = np.cumsum(counts) - counts
+    rhs = rng.normal(size=(counts.sum(), K))
+    mats = np.triu(prec) + np.tril(rng.normal(size=(n, K, K)), -1)  # the strict lower triangles unread
+    solved = rhs.copy()
+    logdet = spd.factor_solve_invert(mats, solved, starts, counts, use_lapack=use_lapack)
+    inv = np.linalg.inv(prec)
+    np.testing.assert_allclose(np.triu(mats), np.triu(inv), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(logdet, np.linalg.slogdet(prec)[1], rtol=1e-12)
+    owner = np.repeat(np.arange(n), counts)
+    np.testing.assert_allclose(solved, np.einsum("xij,xj->xi", inv[owner], rhs), rtol=1e-10, atol=1e-12)
+    bad = prec.copy()
+    bad[4] -= 2 * np.linalg.eigvalsh(bad[4]).max() * np.eye(K)
+    with pytest.raises(np.linalg.LinAlgError):
+        spd.factor_solve_invert(bad, rhs.copy(), starts, counts, use_lapack=use_lapack)
 
 
 def warped_factor_data(seed, N=20, T=40, D=9, K=3, noise=0.05, missing=0.6):

@@ -22,10 +22,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.special import digamma, gammaln
 
-from . import positive
-from . import gaussian_chain
+from . import gaussian_chain, positive
 from .gpfactor import GPFactorModel
-from .packed import diagonal_positions, unpack, upper_positions
+from .packed import packed_outer, unpack, upper_positions
 
 
 class AR1(GPFactorModel):
@@ -48,7 +47,7 @@ class AR1(GPFactorModel):
     def _init_priors(self, s, rng):
         # the starting q(f) has independent rows (no cross-covariance in time)
         F3 = s.mf.reshape(s.T, s.D, s.K)
-        var = s.Sf[:, diagonal_positions(s.K)].reshape(s.T, s.D, s.K)
+        var = s.var_f.reshape(s.T, s.D, s.K)
         s.rw_first, s.rw_first_var = F3[0].copy(), var[0].copy()
         s.rw_steps = (np.diff(F3, axis=0) ** 2 + var[1:] + var[:-1]).sum(0)
         self._update_eta(s)
@@ -62,7 +61,7 @@ class AR1(GPFactorModel):
     def _update_f(self, s):
         T, D, K = s.T, s.D, s.K
         s.OW2 = self._masked_w2(s)
-        s.Sf = s.F2 = None
+        s.var_f = s.F2 = None
         diag = s.beta * unpack(self._masked_w2_rows(s), K).reshape(T, D, K, K)
         idx = np.arange(K)
         diag[:, :, idx, idx] += gaussian_chain.random_walk_weights(T)[:, None, None] * s.lam[None]
@@ -71,8 +70,9 @@ class AR1(GPFactorModel):
         mean, cov, cross, logdet = gaussian_chain.smooth(diag, -s.lam, rhs)
         del diag
         s.mf = mean.reshape(T * D, K)
-        s.Sf = cov.reshape(T * D, K * K)[:, upper_positions(K)]  # packed, as the skeleton keeps it
         var = np.einsum("tbkk->tbk", cov)
+        s.var_f = var.reshape(T * D, K)  # the variances and packed second moments the skeleton keeps
+        s.F2 = cov.reshape(T * D, K * K)[:, upper_positions(K)] + packed_outer(s.mf)
         s.rw_first, s.rw_first_var = mean[0], var[0]
         s.rw_steps = ((np.diff(mean, axis=0) ** 2) + var[1:] + var[:-1] - 2 * cross).sum(0)
         s.logdet_f = -logdet  # log|Sigma_f| per dimension

@@ -30,8 +30,16 @@ from scipy.special import digamma, gammaln
 
 from ..errors import MethodError
 from ..gp import kernels, latent, psi
-from . import Completion, Method, positive
-from .packed import diagonal_positions, inner_weights, packed_outer, packed_second_moments, unpack, upper_positions
+from . import Completion, Method, positive, spd
+from .packed import (
+    diagonal_positions,
+    inner_weights,
+    pack_upper,
+    packed_outer,
+    packed_second_moments,
+    unpack,
+    unpack_upper,
+)
 
 JITTER = 1e-6
 LOG_BOX = 12.0  # hyper-parameters stay within e^-12..e^12 (the normalised data are O(1))
@@ -180,7 +188,7 @@ class _State:
 
 
 # the big parts of the state a hyper-parameter round leaves alone (not copied to undo one)
-_UNTOUCHED_BY_HYPER = {"O", "Y", "mw", "Sw", "mf", "Sf", "F2", "OW2", "buffers", "pattern_sum", "pattern_first", "O_patterns",
+_UNTOUCHED_BY_HYPER = {"O", "Y", "mw", "Sw", "mf", "var_f", "F2", "OW2", "buffers", "pattern_sum", "pattern_first", "O_patterns",
                        "pattern_of", "weights", "logdet_w", "logdet_f", "priors"}
 
 
@@ -242,7 +250,10 @@ class GPFactorModel(Method):
         s.mw += 0.01 * rng.normal(size=s.mw.shape)
         s.mf += 0.01 * rng.normal(size=s.mf.shape)
         s.Sw = np.tile(0.1 * np.eye(K), (N, 1, 1))
-        s.Sf = np.tile(0.1 * np.eye(K)[np.triu_indices(K)], (T * D, 1))  # q(f_ti) covariances, packed
+        # q(f_ti) starts with covariance 0.1 I; kept are its variances and the packed second moments
+        s.var_f = np.full((T * D, K), 0.1)
+        s.F2 = packed_outer(s.mf)
+        s.F2[:, diagonal_positions(K)] += 0.1
         s.gamma = np.ones(K)
         s.eta = np.ones(K)
         resid = (s.Y - s.mw @ s.mf.T) * s.O
@@ -278,9 +289,7 @@ class GPFactorModel(Method):
 
     # ---- closed-form updates
     def _second_moments_f(self, s):
-        """<f_ti f_ti^T> packed, [TD, Nh(Nh+1)/2], cached until q(f) changes (s.Sf is packed too)."""
-        if getattr(s, "F2", None) is None:
-            s.F2 = s.Sf + packed_outer(s.mf)  # (_update_f makes them with the covariances)
+        """<f_ti f_ti^T> packed, [TD, Nh(Nh+1)/2] (each update of q(f) makes them with the covariances)."""
         return s.F2
 
     def _masked_f2(self, s):
@@ -292,7 +301,9 @@ class GPFactorModel(Method):
         """Eq. 6.27's sum of <w_n w_n^T> over the sequences that observe (t, i), packed:
         [TD, Nh(Nh+1)/2], or one row per distinct observation pattern (s.pattern_of)."""
         O = s.O if s.pattern_first is None else s.O_patterns
-        return O.T @ packed_second_moments(s.mw, s.Sw)
+        W2 = packed_second_moments(s.mw, s.Sw)
+        # into the same buffer every time: a fresh 100 MB result costs its page faults again
+        return np.matmul(O.T, W2, out=_buffer(s.buffers, "OW2", (O.shape[1], W2.shape[1])))
 
     def _masked_w2_rows(self, s):
         """_masked_w2 with one row per column (t, i)."""
@@ -310,8 +321,8 @@ class GPFactorModel(Method):
         s.OW2 = self._masked_w2(s)
         z = s.beta * (s.Y.T @ s.mw)
         rhs = s.mphi.reshape(-1, K) * s.eta[None] + z
-        s.F2 = None  # the new covariances and moments overwrite the old ones (s.buffers)
-        s.Sf, s.mf, s.logdet_f, s.F2 = _solve_batch(s.OW2, rhs, K, s.beta, s.eta, inverse=s.pattern_of,
+        s.F2 = None  # the new moments overwrite the old ones (s.buffers)
+        s.var_f, s.mf, s.logdet_f, s.F2 = _solve_batch(s.OW2, rhs, K, s.beta, s.eta, inverse=s.pattern_of,
                                                     buffers=s.buffers, packed_out=True)
 
     def _update_u(self, s):
@@ -329,7 +340,7 @@ class GPFactorModel(Method):
         """sum_i <(f_ij - phi_ij)^T (f_ij - phi_ij)> per factor (ERRATA, eq. 6.38), with the
         explicit q(u)."""
         F3 = s.mf.reshape(s.T, s.D, s.K)
-        diagS = s.Sf[:, diagonal_positions(s.K)].reshape(s.T, s.D, s.K)
+        diagS = s.var_f.reshape(s.T, s.D, s.K)
         out = np.empty(s.K)
         for j in range(s.K):
             psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
@@ -513,8 +524,8 @@ def _spd_inv(K: np.ndarray) -> np.ndarray:
     return scipy.linalg.cho_solve((L, True), np.eye(len(K)))
 
 
-CHUNK = 256  # precisions per batched LAPACK call: temporaries of 8 MB are reused by the allocator,
-# where whole-stack temporaries (200 MB at the thesis's size) cost a page fault per 4 kB every time
+CHUNK = 256  # precisions per pass: temporaries of 8 MB are reused by the allocator, where
+# whole-stack temporaries (200 MB at the thesis's size) cost a page fault per 4 kB every time
 
 
 def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0, diagonal=None,
@@ -525,24 +536,30 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
     The precisions are scale * packed with `diagonal` added (packed rows, packed.py); with
     `inverse`, they are the distinct ones and row x of the result uses precision inverse[x] (the
     coordinates of a marker share their observation pattern). The covariances come back as
-    [X, K, K]; with `packed_out`, packed [X, K(K+1)/2], followed by the packed second moments
-    m m^T + S, made while each block is in cache. `buffers` keeps the big outputs from one call to
-    the next (the caller must be done with the previous ones)."""
+    [X, K, K]; with `packed_out`, only their diagonals [X, K] (the variances), and after the
+    log-determinants the packed second moments m m^T + S [X, K(K+1)/2]. `buffers` keeps the big
+    outputs from one call to the next (the caller must be done with the previous ones)."""
     buffers = {} if buffers is None else buffers
     n, X, P = len(packed), len(rhs), K * (K + 1) // 2
-    cov = _buffer(buffers, "cov", (n, K, K))
-    if packed_out:
-        cov_packed, second = _buffer(buffers, "cov_packed", (X, P)), _buffer(buffers, "second", (X, P))
-    mean = np.empty((X, K))
+    mats = _buffer(buffers, "mats", (n, K, K))  # upper triangles: each precision, then its inverse
+    if inverse is None:
+        order, counts = None, np.ones(n, dtype=np.intp)
+        solved = np.array(rhs, dtype=float, order="C")
+    else:  # the rows sharing a precision, together: one solve with several right-hand sides
+        order = np.argsort(inverse, kind="stable")
+        counts = np.bincount(inverse, minlength=n)
+        solved = np.ascontiguousarray(rhs[order], dtype=float)
+    starts = np.cumsum(counts) - counts
     logdet = np.empty(n)
+    variances = np.empty((n, K))
     on_diagonal = diagonal_positions(K)
-    upper = upper_positions(K)
-
-    def finish(block, covs):  # the means (and packed moments) of rows `block`, covariances `covs`
-        mean[block] = np.einsum("xij,xj->xi", covs, rhs[block])
-        if packed_out:
-            np.take(covs.reshape(-1, K * K), upper, axis=1, out=cov_packed[block])
-            np.add(cov_packed[block], packed_outer(mean[block]), out=second[block])
+    # one row per precision: the second moments are made in the same pass, while the block is in
+    # cache; otherwise the distinct covariances are kept packed for the rows that share them
+    second_here = packed_out and inverse is None
+    if second_here:
+        second = _buffer(buffers, "second", (X, P))
+    else:
+        cov_distinct = _buffer(buffers, "cov_distinct", (n, P))
 
     def factor(part):
         for start in range(part.start, part.stop, CHUNK):
@@ -550,36 +567,57 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
             prec = scale * packed[block]
             if diagonal is not None:
                 prec[:, on_diagonal] += diagonal
-            prec = unpack(prec, K)
-            logdet[block] = -2.0 * np.log(np.einsum("xii->xi", np.linalg.cholesky(prec))).sum(1)
-            cov[block] = np.linalg.inv(prec)
-            if inverse is None:
-                finish(block, cov[block])
-
-    def rows_sharing(part):
-        for start in range(part.start, part.stop, CHUNK):
-            block = slice(start, min(start + CHUNK, part.stop))
-            finish(block, np.take(cov, inverse[block], axis=0))
+            unpack_upper(prec, out=mats[block])
+            logdet[block] = -spd.factor_solve_invert(mats[block], solved, starts[block], counts[block])
+            variances[block] = np.einsum("xii->xi", mats[block])
+            if second_here:
+                pack_upper(mats[block], out=second[block])
+                second[block] += packed_outer(solved[block], out=prec)
+            else:
+                pack_upper(mats[block], out=cov_distinct[block])
 
     _two_threads(factor, n)
-    if inverse is not None:
-        _two_threads(rows_sharing, X)
-        logdet = logdet[inverse]
-    if packed_out:
-        return cov_packed, mean, logdet, second
-    return (cov if inverse is None else np.take(cov, inverse, axis=0)), mean, logdet
+    if order is None:
+        mean = solved
+    else:
+        mean = np.empty_like(solved)
+        mean[order] = solved
+        logdet, variances = logdet[inverse], variances[inverse]
+    if not packed_out:
+        cov_rows = cov_distinct if inverse is None else np.take(cov_distinct, inverse, axis=0)
+        return unpack(cov_rows, K), mean, logdet
+    if not second_here:
+        second = _buffer(buffers, "second", (X, P))
+
+        def moments(part):  # the packed second moments m m^T + S, row block by row block
+            for start in range(part.start, part.stop, CHUNK):
+                block = slice(start, min(start + CHUNK, part.stop))
+                np.take(cov_distinct, inverse[block], axis=0, out=second[block])
+                second[block] += packed_outer(mean[block])
+
+        _two_threads(moments, X)
+    return variances, mean, logdet, second
 
 
 def _two_threads(work, n: int):
-    """work(slice) over range(n), split in two threads when that is worth it (numpy's batched
-    LAPACK and einsum loops release the GIL: two threads on two cores), and not inside a task
-    that shares the cores with others (parallel.py gives those one BLAS thread)."""
-    if n < 2 * CHUNK or _blas_threads() <= 1:
-        work(slice(0, n))
-        return
+    """work(slice) over range(n), split in two threads when that is worth it (ctypes LAPACK calls,
+    numpy's batched loops and einsum release the GIL: two threads on two cores), and not inside
+    a task that shares the cores with others (parallel.py gives those one BLAS thread).
+
+    BLAS runs one thread meanwhile: the work is many small calls, and a threaded LAPACK call in
+    each of two threads oversubscribes the cores (spd.py's loop ran 2.7 times slower so); even
+    unsplit, small calls right after a big threaded product ran 7 times slower (168 solves of
+    64 x 64: 0.13 s against 0.02 s) while OpenBLAS's idle workers still spun."""
     from concurrent.futures import ThreadPoolExecutor
-    with ThreadPoolExecutor(2) as pool:
-        list(pool.map(work, (slice(0, n // 2), slice(n // 2, n))))
+
+    from threadpoolctl import threadpool_limits
+    split = n >= 2 * CHUNK and _blas_threads() > 1
+    with threadpool_limits(limits=1, user_api="blas"):
+        if not split:
+            work(slice(0, n))
+            return
+        with ThreadPoolExecutor(2) as pool:
+            list(pool.map(work, (slice(0, n // 2), slice(n // 2, n))))
 
 
 def _blas_threads() -> int:
@@ -621,7 +659,7 @@ class VBMC(GPFactorModel):
         pass
 
     def _f_minus_phi(self, s):
-        return (s.mf ** 2).sum(0) + s.Sf[:, diagonal_positions(s.K)].sum(0)  # <f_j^T f_j>, eq. 6.42
+        return (s.mf ** 2).sum(0) + s.var_f.sum(0)  # <f_j^T f_j>, eq. 6.42
 
     def _update_eta(self, s):
         pass  # the rows of F share the columns' precisions gamma (below)
