@@ -6,14 +6,14 @@ N_h = 64), random data with 60 % missing.
 Times one VB iteration (the closed-form updates of W, F, q(u) and the precisions) and one
 hyper-parameter round, and in the same run the dense BLAS product that bounds the iteration:
 the masked sums of eqs. 6.22 and 6.27 as one product of the same shape, O[N, TD] @ F2[TD, Nh^2].
-Prints both times and their ratio (target: within 3x), and the peak memory.
+Prints both times (medians of 7 runs) and their ratio (target: within 3x), and the peak memory.
 
 Two kinds of missingness: `markers` removes whole markers (the three coordinates of a marker
 share their observation pattern, as in every motion-capture gap and in Algorithms 1 and 2), so
 q(f_ti) has TD/3 distinct precisions to invert; `entries` removes coordinates independently (the
 worst case: TD distinct precisions). For each it also times the batched Cholesky and inverse of
-that many N_h x N_h matrices alone (numpy's LAPACK loops, two threads): the part of the
-iteration no product can bound. `--full` also times a whole fit with the default settings
+that many N_h x N_h matrices alone (two threads; spd.py's LAPACK loop, and numpy's
+cholesky + inv for comparison): the part of the iteration no product can bound. `--full` also times a whole fit with the default settings
 (target: under 5 minutes).
 """
 import argparse
@@ -23,7 +23,9 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from mocapfill.methods import get
+from mocapfill.methods import get, spd
+
+REPEATS = 7
 
 
 def damaged(rng, N, T, D, missing):
@@ -36,19 +38,41 @@ def damaged(rng, N, T, D, missing):
     return Y
 
 
+def median_seconds(work, repeats=REPEATS):
+    """The median of `repeats` timings: both sides of the ratio get the same statistic, and one
+    slow run (another process waking) moves neither."""
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        work()
+        times.append(time.perf_counter() - started)
+    return float(np.median(times))
+
+
 def inversion_seconds(count, K, rng):
+    """Seconds for `count` K x K factorisations, solves and inverses in two threads with one BLAS
+    thread each: spd.py's LAPACK loop (what the iteration runs) and numpy's cholesky + inv."""
+    from threadpoolctl import threadpool_limits
     A = rng.normal(size=(count, K, 2 * K))
     P = A @ A.transpose(0, 2, 1) / K + np.eye(K)
+    rhs = rng.normal(size=(count, K))
+    ones = np.ones(count, dtype=np.intp)
 
-    def factor(part):
-        np.linalg.cholesky(part)
-        np.linalg.inv(part)
+    def lapack(part):
+        spd.factor_solve_invert(P[part], rhs, np.arange(part.start, part.stop), ones[part])
 
-    factor(P[:8])
-    started = time.perf_counter()
-    with ThreadPoolExecutor(2) as pool:
-        list(pool.map(factor, np.array_split(P, 2)))
-    return time.perf_counter() - started
+    def numpy(part):
+        np.linalg.cholesky(P[part])
+        np.linalg.inv(P[part])
+
+    halves = [slice(0, count // 2), slice(count // 2, count)]
+    times = {}
+    for name, work in (("numpy", numpy), ("lapack", lapack)):  # numpy first: lapack overwrites P
+        with threadpool_limits(limits=1, user_api="blas"), ThreadPoolExecutor(2) as pool:
+            started = time.perf_counter()
+            list(pool.map(work, halves))
+            times[name] = time.perf_counter() - started
+    return times
 
 
 def main():
@@ -65,10 +89,7 @@ def main():
     O = (rng.random((N, T * D)) > 0.6).astype(float)
     F2 = rng.normal(size=(T * D, K * K))
     O @ F2  # warm up
-    started = time.perf_counter()
-    for _ in range(3):
-        O @ F2
-    bound_seconds = (time.perf_counter() - started) / 3
+    bound_seconds = median_seconds(lambda: O @ F2)
     print(f"size N={N} T={T} D={D} Nh={K}, 60% missing")
     print(f"bounding product O @ F2 ({N}x{T * D} @ {T * D}x{K * K}): {bound_seconds:.3f} s")
     del F2
@@ -80,18 +101,18 @@ def main():
         distinct = T * D if s.pattern_first is None else len(s.pattern_first)
         for step in (model._update_w, model._update_f, model._update_u, model._update_precisions):
             step(s)  # the first pass allocates the buffers later passes reuse
-        started = time.perf_counter()
-        repeats = 3
-        for _ in range(repeats):
+        def iteration():
             for step in (model._update_w, model._update_f, model._update_u, model._update_precisions):
                 step(s)
-        vb_seconds = (time.perf_counter() - started) / repeats
+
+        vb_seconds = median_seconds(iteration)
         inversions = inversion_seconds(distinct, K, rng)
         print(f"missing {missing} ({distinct} distinct precisions of q(f_ti)):")
         print(f"  one VB iteration: {vb_seconds:.3f} s  (ratio to the product: {vb_seconds / bound_seconds:.2f}, "
               f"target <= 3)")
-        print(f"  of which no product bounds: {distinct} Cholesky factorisations and inverses of {K}x{K}, "
-              f"timed alone: {inversions:.3f} s")
+        print(f"  of which no product bounds: {distinct} Cholesky factorisations, solves and inverses of "
+              f"{K}x{K}, timed alone: {inversions['lapack']:.3f} s (LAPACK dposv + dpotri, spd.py; "
+              f"numpy's cholesky + inv: {inversions['numpy']:.3f} s)")
         started = time.perf_counter()
         model._optimise_hyper(s)
         print(f"  one hyper-parameter round ({K} factors x at most {model.n_gd} L-BFGS steps): "

@@ -35,6 +35,7 @@ from .packed import (
     diagonal_positions,
     inner_weights,
     pack_upper,
+    pack_upper_plus_outer,
     packed_outer,
     packed_second_moments,
     unpack,
@@ -227,6 +228,7 @@ class GPFactorModel(Method):
         s.O = (~np.isnan(Y)).reshape(N, T * D).astype(float)
         s.Y = np.where(np.isnan(Y), 0.0, Y).reshape(N, T * D)
         s.nobs = s.O.sum()
+        s.yy = float((s.Y ** 2).sum())
         s.weights = inner_weights(K)  # second moments are kept packed (packed.py)
         s.buffers = {}
         s.hyper_rounds_undone = 0
@@ -328,40 +330,40 @@ class GPFactorModel(Method):
     def _update_u(self, s):
         """Eqs. 6.29-6.35 per factor: Sigma_u = K A K, mu_u = eta K A Psi1^T mu_f (ERRATA),
         <phi> = Psi1 K^-1 mu_u."""
-        F3 = s.mf.reshape(s.T, s.D, s.K)
+        by_factor = np.ascontiguousarray(s.mf.reshape(s.T, s.D, s.K).transpose(2, 0, 1))  # [Nh, T, D]
+        mphi = np.empty_like(by_factor)
         for j in range(s.K):
             psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
             A = _spd_inv(Kmm + s.eta[j] * psi2)
             s.S_u[j] = Kmm @ A @ Kmm
-            s.mu_u[j] = s.eta[j] * Kmm @ A @ psi1.T @ F3[:, :, j]       # [M, D]
-            s.mphi[:, :, j] = s.eta[j] * psi1 @ A @ psi1.T @ F3[:, :, j]  # eq. 6.32, = Psi1 K^-1 mu_u
+            projected = s.eta[j] * A @ (psi1.T @ by_factor[j])
+            s.mu_u[j] = Kmm @ projected       # [M, D]
+            mphi[j] = psi1 @ projected        # eq. 6.32, = Psi1 K^-1 mu_u
+        s.mphi = np.ascontiguousarray(mphi.transpose(1, 2, 0))  # [T, D, Nh]
 
     def _f_minus_phi(self, s):
         """sum_i <(f_ij - phi_ij)^T (f_ij - phi_ij)> per factor (ERRATA, eq. 6.38), with the
         explicit q(u)."""
-        F3 = s.mf.reshape(s.T, s.D, s.K)
-        diagS = s.var_f.reshape(s.T, s.D, s.K)
-        out = np.empty(s.K)
+        ff = (s.mf ** 2).sum(0) + s.var_f.sum(0)
+        cross = np.einsum("xk,xk->k", s.mf, s.mphi.reshape(-1, s.K))
+        phiphi = np.empty(s.K)
         for j in range(s.K):
             psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
             Kinv = _spd_inv(Kmm)
-            ff = (F3[:, :, j] ** 2).sum() + diagS[:, :, j].sum()
-            cross = np.sum(F3[:, :, j] * s.mphi[:, :, j])
             KpK = Kinv @ psi2 @ Kinv
             # tr<S_j> = psi0 - tr(K^-1 Psi2) >= 0 (eq. 6.35); round-off can push it below
             trace_S = max(psi0 - np.sum(Kinv * psi2), 0.0)
-            phiphi = s.D * (trace_S + np.sum(KpK * s.S_u[j])) + np.sum(s.mu_u[j] * (KpK @ s.mu_u[j]))
-            out[j] = max(ff - 2 * cross + phiphi, 1e-12 * max(ff, 1e-300))
-        return out
+            phiphi[j] = s.D * (trace_S + np.sum(KpK * s.S_u[j])) + np.sum(s.mu_u[j] * (KpK @ s.mu_u[j]))
+        return np.maximum(ff - 2 * cross + phiphi, 1e-12 * np.maximum(ff, 1e-300))
 
     def _expected_sq_error(self, s):
         """sum over observed of <(y - w^T f)^2> (eqs. 6.39-6.40), from the products already made."""
         F2 = self._second_moments_f(s)
-        pred = s.mw @ s.mf.T
         if s.pattern_of is not None:
             F2 = s.pattern_sum @ F2  # summed over the columns of each pattern
         quad = np.einsum("xp,xp->p", F2, s.OW2) @ s.weights  # sum_ti <F2_ti, sum_{n obs} W2_n>
-        return float((s.Y ** 2 * s.O).sum() - 2 * (s.Y * pred * s.O).sum() + quad)
+        cross = np.vdot(s.Y @ s.mf, s.mw)  # sum_obs y <w>^T <f> (s.Y is 0 where missing)
+        return float(s.yy - 2 * cross + quad)
 
     def _update_precisions(self, s):
         """Eqs. 6.36-6.38 as Gamma posteriors: the factor part, the loadings part, then beta."""
@@ -552,7 +554,6 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
     starts = np.cumsum(counts) - counts
     logdet = np.empty(n)
     variances = np.empty((n, K))
-    on_diagonal = diagonal_positions(K)
     # one row per precision: the second moments are made in the same pass, while the block is in
     # cache; otherwise the distinct covariances are kept packed for the rows that share them
     second_here = packed_out and inverse is None
@@ -564,15 +565,11 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
     def factor(part):
         for start in range(part.start, part.stop, CHUNK):
             block = slice(start, min(start + CHUNK, part.stop))
-            prec = scale * packed[block]
-            if diagonal is not None:
-                prec[:, on_diagonal] += diagonal
-            unpack_upper(prec, out=mats[block])
+            unpack_upper(packed[block], mats[block], scale, diagonal)
             logdet[block] = -spd.factor_solve_invert(mats[block], solved, starts[block], counts[block])
             variances[block] = np.einsum("xii->xi", mats[block])
             if second_here:
-                pack_upper(mats[block], out=second[block])
-                second[block] += packed_outer(solved[block], out=prec)
+                pack_upper_plus_outer(mats[block], solved[block], out=second[block])
             else:
                 pack_upper(mats[block], out=cov_distinct[block])
 

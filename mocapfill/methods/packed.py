@@ -41,11 +41,25 @@ def packed_outer(U: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
-def unpack_upper(packed: np.ndarray, out: np.ndarray) -> np.ndarray:
-    """[X, K(K+1)/2] -> the upper triangles of out [X, K, K] (the strict lower ones untouched)."""
+def unpack_upper(packed: np.ndarray, out: np.ndarray, scale: float = 1.0, diagonal=None) -> np.ndarray:
+    """[X, K(K+1)/2] -> the upper triangles of out [X, K, K] (the strict lower ones untouched),
+    times `scale` and with `diagonal` [K] added to every diagonal, in the same pass."""
     offsets = _row_offsets(out.shape[-1])
     for i in range(out.shape[-1]):
-        out[:, i, i:] = packed[:, offsets[i]:offsets[i + 1]]
+        np.multiply(packed[:, offsets[i]:offsets[i + 1]], scale, out=out[:, i, i:])
+        if diagonal is not None:
+            out[:, i, i] += diagonal[i]
+    return out
+
+
+def pack_upper_plus_outer(full: np.ndarray, U: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """The upper triangles of full [X, K, K] + u u^T for the rows u of U [X, K], packed into out:
+    second moments S + m m^T in one pass (no temporary for the outer products)."""
+    offsets = _row_offsets(full.shape[-1])
+    for i in range(full.shape[-1]):
+        row = out[:, offsets[i]:offsets[i + 1]]
+        np.multiply(U[:, i:i + 1], U[:, i:], out=row)
+        row += full[:, i, i:]
     return out
 
 

@@ -53,6 +53,11 @@ def _routines():
         return None
 
 
+# resolved now, at import: a library first loaded inside threadpoolctl's limits is not limited
+# (SciPy's OpenBLAS then ran two threads in each of two Python threads, 3 times slower)
+_routines()
+
+
 def lapack_available() -> bool:
     return _routines() is not None
 
