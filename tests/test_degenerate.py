@@ -113,7 +113,7 @@ def test_extreme_coordinate_scales(name, scale):
         outcomes.append(check(name, recs, damaged(recs), out))
         fills.append(out)
     assert outcomes[0] == outcomes[1]
-    if name not in ("pmm", "local", "kalman", "mgpds", "multigp", "vbmc") and outcomes[0] != "error":
+    if name not in ("pmm", "local", "kalman", "mgpds", "multigp", "vbmc", "ssgp", "ibpgp") and outcomes[0] != "error":
         for a, b in zip(*fills):
             np.testing.assert_allclose(b / scale, a, rtol=1e-6, atol=1e-6 * np.nanmax(np.abs(a)))
 

@@ -225,6 +225,24 @@ def test_spd_factor_solve_invert_against_dense(use_lapack):
         spd.factor_solve_invert(bad, rhs.copy(), starts, counts, use_lapack=use_lapack)
 
 
+@pytest.mark.parametrize("name", ["mgpds", "multigp", "ssgp", "ibpgp"])
+def test_inducing_points_auto_rule_and_override(name):
+    """n_inducing="auto": one inducing point per 3.5 frames, at most 20, always fewer than T; an
+    integer from --param overrides it, and nonsense is refused with the parameter's name."""
+    from mocapfill.errors import UsageError
+    cls = methods.get(name)
+    auto = cls()
+    assert auto.n_inducing == "auto"
+    assert [auto._inducing_count(T) for T in (3, 4, 20, 30, 70, 500)] == [1, 1, 6, 9, 20, 20]
+    assert cls.from_params({"n_inducing": "12"})._inducing_count(70) == 12
+    assert cls.from_params({"n_inducing": "auto"})._inducing_count(70) == 20
+    with pytest.raises(UsageError, match="n_inducing"):
+        cls.from_params({"n_inducing": "many"})
+    Y = np.random.default_rng(0).normal(size=(4, 20, 3))
+    c = cls(n_factors=2, max_iter=2, n_freq=1, n_gd=1).fit(Y, np.random.default_rng(0))
+    assert c.info["inducing_points"] == 6
+
+
 def warped_factor_data(seed, N=20, T=40, D=9, K=3, noise=0.05, missing=0.6):
     """Sequences mixing K factors that are sinusoids of a warped time: slow, then fast, then slow
     (a tanh warp), so no stationary kernel in t suits them but an SE kernel on a latent X does."""

@@ -43,6 +43,7 @@ from .packed import (
 )
 
 JITTER = 1e-6
+AUTO_INDUCING_MAX, AUTO_FRAMES_PER_INDUCING = 20, 3.5  # n_inducing="auto" (_inducing_count)
 LOG_BOX = 12.0  # hyper-parameters stay within e^-12..e^12 (the normalised data are O(1))
 
 
@@ -193,6 +194,12 @@ _UNTOUCHED_BY_HYPER = {"O", "Y", "mw", "Sw", "mf", "var_f", "F2", "OW2", "buffer
                        "pattern_of", "weights", "logdet_w", "logdet_f", "priors"}
 
 
+def _inducing_setting(value):
+    if value == "auto":
+        return value
+    return positive("n_inducing", value, integer=True)
+
+
 class GPFactorModel(Method):
     """The shared VB skeleton; subclasses choose the factor prior."""
 
@@ -200,10 +207,10 @@ class GPFactorModel(Method):
     version = 1
     has_variance = True
 
-    def __init__(self, n_factors: int = 64, n_inducing: int = 10, latent_dim: int = 1, max_iter: int = 100,
+    def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", latent_dim: int = 1, max_iter: int = 300,
                  tol: float = 1e-5, n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3):
         self.n_factors = positive("n_factors", n_factors, integer=True)
-        self.n_inducing = positive("n_inducing", n_inducing, integer=True)
+        self.n_inducing = _inducing_setting(n_inducing)
         self.latent_dim = positive("latent_dim", latent_dim, integer=True)
         self.max_iter = positive("max_iter", max_iter, integer=True)
         self.tol = positive("tol", tol)
@@ -222,7 +229,7 @@ class GPFactorModel(Method):
         if K > T * D:
             raise MethodError(f"{self.name}: {K} factors for {T * D} values per sequence; use --param n_factors=N "
                               f"with N <= {T * D}")
-        M = getattr(self, "n_inducing", 0)
+        M = self._inducing_count(T)
         s = _State()
         s.N, s.T, s.D, s.K, s.M = N, T, D, K, M
         s.O = (~np.isnan(Y)).reshape(N, T * D).astype(float)
@@ -276,9 +283,22 @@ class GPFactorModel(Method):
         s.esq = self._expected_sq_error(s)
         s.fphi = self._f_minus_phi(s)
 
+    def _inducing_count(self, T: int) -> int:
+        """M, the inducing points per factor: n_inducing, or with "auto" one per 3.5 frames, at most
+        20 (M << T, eq. 6.15; the thesis gives no number). Chosen by the bound, not by the RMSE: on
+        70-frame HDM05 segments (35 sequences, 60 % missing, 100 iterations) M = 20 reached a
+        bound 10 200 nats above M = 10 and 14 300 above M = 30, where K_MM's conditioning (SE
+        kernel, points closer than its length-scale) costs more than the extra points give."""
+        if not hasattr(self, "n_inducing"):
+            return 0
+        if self.n_inducing == "auto":
+            return int(max(1, min(AUTO_INDUCING_MAX, T - 1, round(T / AUTO_FRAMES_PER_INDUCING))))
+        return self.n_inducing
+
     def _check_sizes(self, T):
-        if self.n_inducing >= T:
-            raise MethodError(f"{self.name}: {self.n_inducing} inducing points for sequences of {T} frames; "
+        M = self._inducing_count(T)
+        if M >= T:
+            raise MethodError(f"{self.name}: {M} inducing points for sequences of {T} frames; "
                               f"use --param n_inducing=N with N < {T} (or longer sequences)")
 
     def _init_priors(self, s, rng):
@@ -510,7 +530,8 @@ class GPFactorModel(Method):
                           info={"iterations": len(trace), "converged": converged, "beta": s.beta,
                                 "gamma": s.gamma.copy(), "loadings": s.mw.copy(),
                                 "objective": "variational lower bound",
-                                "hyper_rounds_undone": s.hyper_rounds_undone, **self._extra_info(s)})
+                                "hyper_rounds_undone": s.hyper_rounds_undone, "inducing_points": s.M,
+                                **self._extra_info(s)})
 
     def _extra_info(self, s) -> dict:
         return {}
@@ -686,7 +707,7 @@ class VBMC(GPFactorModel):
 
 
 class MultiGPDS(GPFactorModel):
-    version = 2  # 2: a hyper-parameter round that lowers the bound is undone
+    version = 3  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations
     name = "mgpds"
     summary = "Multi-GPDS: shared dictionary of GPDS factors, variational Bayes (thesis ch. 6)"
     reference = "thesis section 6.2"
@@ -694,7 +715,7 @@ class MultiGPDS(GPFactorModel):
 
 
 class MultiGP(GPFactorModel):
-    version = 2  # 2: a hyper-parameter round that lowers the bound is undone
+    version = 3  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations
     name = "multigp"
     summary = "Multi-GP: the Multi-GPDS with plain GP priors in time on the factors"
     reference = "thesis section 6.3.1.1"

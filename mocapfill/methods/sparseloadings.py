@@ -50,9 +50,10 @@ class SpikeSlabGP(GPFactorModel):
     summary = "SS-GP: spike-and-slab loadings, GP factors in time (Titsias & Lazaro-Gredilla 2011)"
     reference = "Titsias & Lazaro-Gredilla, NIPS 2011; thesis section 6.3.1.1"
     prior_class = TimeGPPrior
-    version = 3  # 2: the warm-up of the gates; 3: a hyper-parameter round that lowers the bound is undone
+    version = 4  # 2: the warm-up of the gates; 3: a hyper-parameter round that lowers the bound is undone;
+    # 4: M "auto", 300 iterations
 
-    def __init__(self, n_factors: int = 64, n_inducing: int = 10, max_iter: int = 100, tol: float = 1e-5,
+    def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", max_iter: int = 300, tol: float = 1e-5,
                  n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
                  pi_a: float = 1.0, pi_b: float = 1.0, warmup: int = 10, omega0: float = 0.999):
         super().__init__(n_factors=n_factors, n_inducing=n_inducing, latent_dim=1, max_iter=max_iter, tol=tol,
@@ -150,7 +151,7 @@ class IBPGP(SpikeSlabGP):
     summary = "IBP-GP: SS-GP with a stick-breaking Indian buffet process prior on the activations"
     reference = "thesis section 6.3.1.1; Doshi-Velez et al., AISTATS 2009 (variational IBP)"
 
-    def __init__(self, n_factors: int = 64, n_inducing: int = 10, max_iter: int = 100, tol: float = 1e-5,
+    def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", max_iter: int = 300, tol: float = 1e-5,
                  n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3, alpha: float = 5.0,
                  warmup: int = 10, omega0: float = 0.999):
         super().__init__(n_factors=n_factors, n_inducing=n_inducing, max_iter=max_iter, tol=tol,
