@@ -3,8 +3,10 @@
 The masked sums the factor models need (sum over observed entries of <f f^T> or <w w^T>, thesis
 eqs. 6.22 and 6.27; the Gibbs samplers' conditional precisions) are linear in the entries of
 symmetric matrices, so as products with packed stacks they take half the BLAS work and half the
-memory of the full K^2 layout. Packing and unpacking are gathers along one flat axis (np.take):
-numpy's fancy indexing measured 5 (rows) to 15 (two index arrays) times slower on these sizes.
+memory of the full K^2 layout. A packed row is the upper triangle row by row, so packing,
+unpacking one triangle and outer products are K slice operations; the full symmetric unpack is a
+gather along one flat axis (np.take): numpy's fancy indexing measured 5 (rows) to 15 (two index
+arrays) times slower on these sizes.
 """
 from __future__ import annotations
 
