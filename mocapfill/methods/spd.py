@@ -3,12 +3,13 @@
 The factor models need, for each of up to T.D precisions Lambda (N_h x N_h), log|Lambda|,
 Lambda^-1 r for one or a few right-hand sides r, and the covariance Lambda^-1 itself (its second
 moments enter the next masked sums, eqs. 6.22 and 6.27). numpy's batched inverse is LU-based
-(2 K^3 flops) and ignores the symmetry; LAPACK's dpotrf + dpotri do it in K^3 on one triangle.
+(2 K^3 flops) and ignores the symmetry; LAPACK's dposv (dpotrf + dpotrs) and dpotri do it in
+K^3 on one triangle.
 They are reached through SciPy's public `scipy.linalg.cython_lapack` function pointers and called
 with ctypes, which releases the GIL during each call: scipy.linalg.lapack's wrappers and
 scipy.linalg.inv(assume_a='pos') hold it (measured: two threads ran no faster than one).
-Measured at K = 64, 6 510 matrices, two threads: 0.29 s against 0.55 s for numpy's
-cholesky + inv (benchmarks/bench_mgpds.py times the whole iteration).
+Measured at K = 64, 6 510 matrices, two threads: 0.28 s against 0.55 s for numpy's
+cholesky + inv (benchmarks/bench_mgpds.py prints both).
 
 Matrices are C-ordered [n, K, K] and only their upper triangles are read and written: a
 C-ordered upper triangle is LAPACK's (column-major) lower one, hence uplo = 'L' throughout.
