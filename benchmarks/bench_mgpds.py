@@ -13,8 +13,8 @@ share their observation pattern, as in every motion-capture gap and in Algorithm
 q(f_ti) has TD/3 distinct precisions to invert; `entries` removes coordinates independently (the
 worst case: TD distinct precisions). For each it also times the batched Cholesky and inverse of
 that many N_h x N_h matrices alone (two threads; spd.py's LAPACK loop, and numpy's
-cholesky + inv for comparison): the part of the iteration no product can bound. `--full` also times a whole fit with the default settings
-(target: under 5 minutes).
+cholesky + inv for comparison): the part of the iteration no product can bound. `--full` also
+times a whole fit with the default settings (target: under 5 minutes).
 """
 import argparse
 import resource

@@ -310,14 +310,10 @@ class GPFactorModel(Method):
         self._update_u(s)
 
     # ---- closed-form updates
-    def _second_moments_f(self, s):
-        """<f_ti f_ti^T> packed, [TD, Nh(Nh+1)/2] (each update of q(f) makes them with the covariances)."""
-        return s.F2
-
     def _masked_f2(self, s):
         """Eq. 6.22's sum of <f_ti f_ti^T> over the (t, i) sequence n observes, unpacked:
         [N, Nh, Nh] (for the sparse-loading models' per-factor updates)."""
-        return unpack(s.O @ self._second_moments_f(s), s.K)
+        return unpack(s.O @ s.F2, s.K)
 
     def _masked_w2(self, s):
         """Eq. 6.27's sum of <w_n w_n^T> over the sequences that observe (t, i), packed:
@@ -334,7 +330,7 @@ class GPFactorModel(Method):
     def _update_w(self, s):
         """Eqs. 6.19-6.23: V_n = beta sum_obs <f f^T>, c_n = beta sum_obs y <f>."""
         c = s.beta * (s.Y @ s.mf)
-        masked = s.O @ self._second_moments_f(s)  # eq. 6.22, packed: the bounding BLAS product
+        masked = s.O @ s.F2  # eq. 6.22 on the packed <f_ti f_ti^T>: the bounding BLAS product
         s.Sw, s.mw, s.logdet_w = _solve_batch(masked, c, s.K, s.beta, s.gamma)
 
     def _update_f(self, s):
@@ -343,7 +339,6 @@ class GPFactorModel(Method):
         s.OW2 = self._masked_w2(s)
         z = s.beta * (s.Y.T @ s.mw)
         rhs = s.mphi.reshape(-1, K) * s.eta[None] + z
-        s.F2 = None  # the new moments overwrite the old ones (s.buffers)
         s.var_f, s.mf, s.logdet_f, s.F2 = _solve_batch(s.OW2, rhs, K, s.beta, s.eta, inverse=s.pattern_of,
                                                     buffers=s.buffers, packed_out=True)
 
@@ -378,7 +373,7 @@ class GPFactorModel(Method):
 
     def _expected_sq_error(self, s):
         """sum over observed of <(y - w^T f)^2> (eqs. 6.39-6.40), from the products already made."""
-        F2 = self._second_moments_f(s)
+        F2 = s.F2
         if s.pattern_of is not None:
             F2 = s.pattern_sum @ F2  # summed over the columns of each pattern
         quad = np.einsum("xp,xp->p", F2, s.OW2) @ s.weights  # sum_ti <F2_ti, sum_{n obs} W2_n>
@@ -524,7 +519,7 @@ class GPFactorModel(Method):
                 break
         mean = (s.mw @ s.mf.T).reshape(s.N, s.T, s.D)
         W2 = packed_second_moments(s.mw, s.Sw) * s.weights
-        F2 = self._second_moments_f(s)
+        F2 = s.F2
         variance = (W2 @ F2.T - (s.mw @ s.mf.T) ** 2 + 1.0 / s.beta).reshape(s.N, s.T, s.D)
         return Completion(mean=mean, variance=np.maximum(variance, 0.0), trace=trace,
                           info={"iterations": len(trace), "converged": converged, "beta": s.beta,

@@ -28,7 +28,7 @@ def _indices(K: int):
 def _row_offsets(K: int) -> np.ndarray:
     """Packed rows are the upper triangle row by row: row i of the matrix is entries
     offsets[i]:offsets[i + 1] (columns i..K-1), so packing and unpacking the upper triangle are K
-    slice copies (2.5 to 3 times faster than one gather at K = 64, measured)."""
+    slice copies (1.5 to 2.7 times faster than one gather at K = 64, measured)."""
     return np.r_[0, np.cumsum(np.arange(K, 0, -1))]
 
 
@@ -75,8 +75,7 @@ def pack_upper(full: np.ndarray, out: np.ndarray) -> np.ndarray:
 
 def packed_second_moments(mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """<x x^T> = m m^T + S for every row, packed: mean [X, K], cov [X, K, K] -> [X, K(K+1)/2]."""
-    K = mean.shape[1]
-    return np.take(cov.reshape(len(cov), K * K), upper_positions(K), axis=1) + packed_outer(mean)
+    return pack_upper_plus_outer(cov, mean, np.empty((len(mean), mean.shape[1] * (mean.shape[1] + 1) // 2)))
 
 
 def unpack(packed: np.ndarray, K: int) -> np.ndarray:

@@ -83,7 +83,7 @@ def factor_solve_invert(mats: np.ndarray, rhs: np.ndarray, starts: np.ndarray, c
     base, step = mats.ctypes.data, K * K * 8
     rhs_base, row = rhs.ctypes.data, K * 8
     # dposv factors and solves in one call, dpotri inverts from the factor: two calls per matrix,
-    # each a GIL hand-over between the two threads (three calls measured 10 % slower)
+    # each a GIL hand-over between the two threads (three calls: the iteration 7 % slower)
     for x, (start, count) in enumerate(zip(starts.tolist(), counts.tolist())):
         nrhs.value = count
         posv(uplo, k, m, base + x * step, k, rhs_base + start * row, k, i)
