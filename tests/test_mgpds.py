@@ -225,6 +225,42 @@ def test_spd_factor_solve_invert_against_dense(use_lapack):
         spd.factor_solve_invert(bad, rhs.copy(), starts, counts, use_lapack=use_lapack)
 
 
+@pytest.mark.parametrize("use_lapack", [True, False])
+def test_spd_gaussian_moments_against_dense(use_lapack):
+    """spd.gaussian_moments (one pass per matrix: unpack, shift, factor, solve, invert, outer
+    products, repack) against numpy: rows sharing a precision, a precision owning no row, rows
+    written out of order, and a clear error for a matrix that is not positive definite."""
+    from mocapfill.methods import spd
+    from mocapfill.methods.packed import pack_upper, packed_second_moments
+    rng = np.random.default_rng(9)
+    n, K = 9, 7
+    A = rng.normal(size=(n, K, K + 3))
+    base = A @ A.transpose(0, 2, 1)
+    packed = pack_upper(base, np.empty((n, K * (K + 1) // 2)))
+    diagonal = rng.uniform(0.2, 2.0, K)
+    prec = base + np.diag(diagonal)
+    counts = np.array([1, 3, 0, 2, 1, 1, 4, 1, 2])
+    starts = np.cumsum(counts) - counts
+    X = counts.sum()
+    rhs = rng.normal(size=(X, K))
+    rows_out = rng.permutation(X)
+    second, solved = np.full((X, packed.shape[1]), np.nan), rhs.copy()
+    logdet = spd.gaussian_moments(packed, diagonal, solved, starts, counts, rows_out, second, use_lapack=use_lapack)
+    cov = np.linalg.inv(prec)
+    owner = np.repeat(np.arange(n), counts)
+    mean = np.einsum("xij,xj->xi", cov[owner], rhs)
+    np.testing.assert_allclose(solved, mean, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(logdet, -np.linalg.slogdet(prec)[1], rtol=1e-12)
+    expected = np.empty_like(second)
+    expected[rows_out] = packed_second_moments(mean, cov[owner])
+    np.testing.assert_allclose(second, expected, rtol=1e-10, atol=1e-12)
+    bad = base.copy()
+    bad[4] -= 2 * np.linalg.eigvalsh(prec[4]).max() * np.eye(K)
+    with pytest.raises(np.linalg.LinAlgError):
+        spd.gaussian_moments(pack_upper(bad, np.empty_like(packed)), diagonal, rhs.copy(), starts, counts,
+                             rows_out, second, use_lapack=use_lapack)
+
+
 @pytest.mark.parametrize("name", ["mgpds", "multigp", "ssgp", "ibpgp"])
 def test_inducing_points_auto_rule_and_override(name):
     """n_inducing="auto": one inducing point per 3.5 frames, at most 20, always fewer than T; an

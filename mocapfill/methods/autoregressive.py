@@ -60,7 +60,7 @@ class AR1(GPFactorModel):
 
     def _update_f(self, s):
         T, D, K = s.T, s.D, s.K
-        s.OW2 = self._masked_w2(s)
+        self._update_masked_w2(s)
         s.var_f = s.F2 = None
         diag = s.beta * unpack(self._masked_w2_rows(s), K).reshape(T, D, K, K)
         idx = np.arange(K)

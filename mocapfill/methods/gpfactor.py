@@ -35,7 +35,6 @@ from .packed import (
     diagonal_positions,
     inner_weights,
     pack_upper,
-    pack_upper_plus_outer,
     packed_outer,
     packed_second_moments,
     unpack,
@@ -279,7 +278,7 @@ class GPFactorModel(Method):
 
     def _refresh(self, s):
         """Recompute the products the precisions and the bound read (after a W update, say)."""
-        s.OW2 = self._masked_w2(s)
+        self._update_masked_w2(s)
         s.esq = self._expected_sq_error(s)
         s.fphi = self._f_minus_phi(s)
 
@@ -315,16 +314,20 @@ class GPFactorModel(Method):
         [N, Nh, Nh] (for the sparse-loading models' per-factor updates)."""
         return unpack(s.O @ s.F2, s.K)
 
-    def _masked_w2(self, s):
-        """Eq. 6.27's sum of <w_n w_n^T> over the sequences that observe (t, i), packed:
+    def _update_masked_w2(self, s, weight: float = 1.0):
+        """s.OW2: eq. 6.27's sum of <w_n w_n^T> over the sequences that observe (t, i), packed,
+        times `weight` (s.OW2_weight; the q(f) update folds beta in here, where it costs nothing):
         [TD, Nh(Nh+1)/2], or one row per distinct observation pattern (s.pattern_of)."""
         O = s.O if s.pattern_first is None else s.O_patterns
         W2 = packed_second_moments(s.mw, s.Sw)
+        if weight != 1.0:
+            W2 *= weight
         # into the same buffer every time: a fresh 100 MB result costs its page faults again
-        return np.matmul(O.T, W2, out=_buffer(s.buffers, "OW2", (O.shape[1], W2.shape[1])))
+        s.OW2 = np.matmul(O.T, W2, out=_buffer(s.buffers, "OW2", (O.shape[1], W2.shape[1])))
+        s.OW2_weight = weight
 
     def _masked_w2_rows(self, s):
-        """_masked_w2 with one row per column (t, i)."""
+        """s.OW2 with one row per column (t, i)."""
         return s.OW2 if s.pattern_of is None else np.take(s.OW2, s.pattern_of, axis=0)
 
     def _update_w(self, s):
@@ -336,10 +339,10 @@ class GPFactorModel(Method):
     def _update_f(self, s):
         """Eqs. 6.24-6.28 (L_ti, z_ti for the ERRATA's L_n, z_n)."""
         K = s.K
-        s.OW2 = self._masked_w2(s)
+        self._update_masked_w2(s, weight=s.beta)  # the precisions' beta sum_obs <w w^T>
         z = s.beta * (s.Y.T @ s.mw)
         rhs = s.mphi.reshape(-1, K) * s.eta[None] + z
-        s.var_f, s.mf, s.logdet_f, s.F2 = _solve_batch(s.OW2, rhs, K, s.beta, s.eta, inverse=s.pattern_of,
+        s.var_f, s.mf, s.logdet_f, s.F2 = _solve_batch(s.OW2, rhs, K, 1.0, s.eta, inverse=s.pattern_of,
                                                     buffers=s.buffers, packed_out=True)
 
     def _update_u(self, s):
@@ -376,7 +379,7 @@ class GPFactorModel(Method):
         F2 = s.F2
         if s.pattern_of is not None:
             F2 = s.pattern_sum @ F2  # summed over the columns of each pattern
-        quad = np.einsum("xp,xp->p", F2, s.OW2) @ s.weights  # sum_ti <F2_ti, sum_{n obs} W2_n>
+        quad = np.einsum("xp,xp->p", F2, s.OW2) @ s.weights / s.OW2_weight  # sum_ti <F2_ti, sum_{n obs} W2_n>
         cross = np.vdot(s.Y @ s.mf, s.mw)  # sum_obs y <w>^T <f> (s.Y is 0 where missing)
         return float(s.yy - 2 * cross + quad)
 
@@ -555,11 +558,12 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
     `inverse`, they are the distinct ones and row x of the result uses precision inverse[x] (the
     coordinates of a marker share their observation pattern). The covariances come back as
     [X, K, K]; with `packed_out`, only their diagonals [X, K] (the variances), and after the
-    log-determinants the packed second moments m m^T + S [X, K(K+1)/2]. `buffers` keeps the big
-    outputs from one call to the next (the caller must be done with the previous ones)."""
+    log-determinants the packed second moments m m^T + S [X, K(K+1)/2] (spd.gaussian_moments,
+    one pass per matrix). `buffers` keeps the big outputs from one call to the next (the caller
+    must be done with the previous ones)."""
     buffers = {} if buffers is None else buffers
     n, X, P = len(packed), len(rhs), K * (K + 1) // 2
-    mats = _buffer(buffers, "mats", (n, K, K))  # upper triangles: each precision, then its inverse
+    diagonal = np.zeros(K) if diagonal is None else diagonal
     if inverse is None:
         order, counts = None, np.ones(n, dtype=np.intp)
         solved = np.array(rhs, dtype=float, order="C")
@@ -569,47 +573,39 @@ def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0
         solved = np.ascontiguousarray(rhs[order], dtype=float)
     starts = np.cumsum(counts) - counts
     logdet = np.empty(n)
-    variances = np.empty((n, K))
-    # one row per precision: the second moments are made in the same pass, while the block is in
-    # cache; otherwise the distinct covariances are kept packed for the rows that share them
-    second_here = packed_out and inverse is None
-    if second_here:
+    if packed_out:
         second = _buffer(buffers, "second", (X, P))
+        rows_out = np.arange(X) if order is None else order  # sorted row r is row order[r]
+        # spd.gaussian_moments takes unscaled precisions: callers in a hurry fold the scale in
+        packed = np.ascontiguousarray(packed if scale == 1.0 else scale * packed, dtype=float)
+
+        def moments(part):
+            logdet[part] = spd.gaussian_moments(packed[part], diagonal, solved, starts[part], counts[part],
+                                                rows_out, second)
+
+        _two_threads(moments, n)
     else:
-        cov_distinct = _buffer(buffers, "cov_distinct", (n, P))
+        mats = _buffer(buffers, "mats", (n, K, K))  # upper triangles: each precision, then its inverse
 
-    def factor(part):
-        for start in range(part.start, part.stop, CHUNK):
-            block = slice(start, min(start + CHUNK, part.stop))
-            unpack_upper(packed[block], mats[block], scale, diagonal)
-            logdet[block] = -spd.factor_solve_invert(mats[block], solved, starts[block], counts[block])
-            variances[block] = np.einsum("xii->xi", mats[block])
-            if second_here:
-                pack_upper_plus_outer(mats[block], solved[block], out=second[block])
-            else:
-                pack_upper(mats[block], out=cov_distinct[block])
+        def factor(part):
+            for start in range(part.start, part.stop, CHUNK):
+                block = slice(start, min(start + CHUNK, part.stop))
+                unpack_upper(packed[block], mats[block], scale, diagonal)
+                logdet[block] = -spd.factor_solve_invert(mats[block], solved, starts[block], counts[block])
 
-    _two_threads(factor, n)
+        _two_threads(factor, n)
     if order is None:
         mean = solved
     else:
         mean = np.empty_like(solved)
         mean[order] = solved
-        logdet, variances = logdet[inverse], variances[inverse]
-    if not packed_out:
-        cov_rows = cov_distinct if inverse is None else np.take(cov_distinct, inverse, axis=0)
-        return unpack(cov_rows, K), mean, logdet
-    if not second_here:
-        second = _buffer(buffers, "second", (X, P))
-
-        def moments(part):  # the packed second moments m m^T + S, row block by row block
-            for start in range(part.start, part.stop, CHUNK):
-                block = slice(start, min(start + CHUNK, part.stop))
-                np.take(cov_distinct, inverse[block], axis=0, out=second[block])
-                second[block] += packed_outer(mean[block])
-
-        _two_threads(moments, X)
-    return variances, mean, logdet, second
+        logdet = logdet[inverse]
+    if packed_out:
+        # the variances from the second moments: (m^2 + S_kk) - m^2 loses digits only where
+        # S_kk << m^2, and the sums that read var_f add m^2 back
+        return second[:, diagonal_positions(K)] - mean ** 2, mean, logdet, second
+    cov = unpack(pack_upper(mats, np.empty((n, P))), K)
+    return (cov if inverse is None else cov[inverse]), mean, logdet
 
 
 def _two_threads(work, n: int):

@@ -12,7 +12,13 @@ Measured at K = 64, 6 510 matrices, two threads: 0.28 s against 0.55 s for numpy
 cholesky + inv (benchmarks/bench_mgpds.py prints both).
 
 Matrices are C-ordered [n, K, K] and only their upper triangles are read and written: a
-C-ordered upper triangle is LAPACK's (column-major) lower one, hence uplo = 'L' throughout.
+C-ordered upper triangle is LAPACK's (column-major) lower one, hence uplo = 'L' throughout, and
+packed.py's packed rows (the upper triangle row by row) are LAPACK's 'L' packed storage.
+
+Two entry points: factor_solve_invert works in place on unpacked matrices (the few q(w_n));
+gaussian_moments goes from packed precisions to packed second moments, unpacking, factorising,
+inverting, adding m m^T and repacking each matrix in turn with BLAS/LAPACK calls while it is in
+the L1 cache (the T.D precisions of q(f_ti)).
 """
 from __future__ import annotations
 
@@ -21,35 +27,46 @@ import functools
 
 import numpy as np
 
-_INT_P = ctypes.POINTER(ctypes.c_int)
+# the routines used, with their C signatures in SciPy's capsules (LP64: int is 32 bits); every
+# argument is passed as a pointer (Fortran calling convention)
+_LAPACK = "__pyx_t_5scipy_6linalg_13cython_lapack_d *"
+_BLAS = "__pyx_t_5scipy_6linalg_11cython_blas_d *"
+_SIGNATURES = {
+    "dposv": ("lapack", f"void (char *, int *, int *, {_LAPACK}, int *, {_LAPACK}, int *, int *)"),
+    "dpotri": ("lapack", f"void (char *, int *, {_LAPACK}, int *, int *)"),
+    "dtpttr": ("lapack", f"void (char *, int *, {_LAPACK}, {_LAPACK}, int *, int *)"),
+    "dtrttp": ("lapack", f"void (char *, int *, {_LAPACK}, int *, {_LAPACK}, int *)"),
+    "daxpy": ("blas", f"void (int *, {_BLAS}, {_BLAS}, int *, {_BLAS}, int *)"),
+    "dcopy": ("blas", f"void (int *, {_BLAS}, int *, {_BLAS}, int *)"),
+    "dscal": ("blas", f"void (int *, {_BLAS}, {_BLAS}, int *)"),
+    "dsyr": ("blas", f"void (char *, int *, {_BLAS}, {_BLAS}, int *, {_BLAS}, int *)"),
+}
 
 
 @functools.cache
 def _routines():
-    """(dposv, dpotri) as ctypes functions, or None when this SciPy does not export
-    them with the LP64 signatures assumed below (then numpy does the work, more slowly)."""
+    """{name: ctypes function} for _SIGNATURES, or None when this SciPy does not export them
+    with the signatures assumed (then numpy does the work, more slowly)."""
     try:
-        from scipy.linalg import cython_lapack
-        capsules = cython_lapack.__pyx_capi__
+        from scipy.linalg import cython_blas, cython_lapack
+        modules = {"lapack": cython_lapack.__pyx_capi__, "blas": cython_blas.__pyx_capi__}
         get_name = ctypes.pythonapi.PyCapsule_GetName
         get_name.restype, get_name.argtypes = ctypes.c_char_p, [ctypes.py_object]
         get_pointer = ctypes.pythonapi.PyCapsule_GetPointer
         get_pointer.restype, get_pointer.argtypes = ctypes.c_void_p, [ctypes.py_object, ctypes.c_char_p]
-        double = "__pyx_t_5scipy_6linalg_13cython_lapack_d *"
-        expected = {"dposv": f"void (char *, int *, int *, {double}, int *, {double}, int *, int *)",
-                    "dpotri": f"void (char *, int *, {double}, int *, int *)"}
-        found = []
-        for name, signature in expected.items():
-            capsule = capsules[name]
+        found = {}
+        for name, (module, signature) in _SIGNATURES.items():
+            capsule = modules[module][name]
             if get_name(capsule).decode() != signature:
                 return None
-            if name == "dposv":
-                prototype = ctypes.CFUNCTYPE(None, ctypes.c_char_p, _INT_P, _INT_P, ctypes.c_void_p, _INT_P,
-                                             ctypes.c_void_p, _INT_P, _INT_P)
-            else:
-                prototype = ctypes.CFUNCTYPE(None, ctypes.c_char_p, _INT_P, ctypes.c_void_p, _INT_P, _INT_P)
-            found.append(prototype(get_pointer(capsule, get_name(capsule))))
-        return tuple(found)
+            # CFUNCTYPE (not PYFUNCTYPE): ctypes releases the GIL for the call. No argtypes: every
+            # argument is a pointer and is passed as a ctypes object (c_void_p, byref, c_char_p),
+            # never a Python int (ctypes would pass it as a C int); unchecked, a call costs
+            # 0.8 us instead of 1.6, and in two threads that time is spent holding the GIL
+            function = ctypes.CFUNCTYPE(None)(get_pointer(capsule, get_name(capsule)))
+            function.argtypes = None
+            found[name] = function
+        return found
     except (ImportError, AttributeError, KeyError, TypeError, ValueError):
         return None
 
@@ -76,22 +93,24 @@ def factor_solve_invert(mats: np.ndarray, rhs: np.ndarray, starts: np.ndarray, c
     routines = _routines() if use_lapack else None
     if routines is None:
         return _numpy_factor_solve_invert(mats, rhs, starts, counts)
-    posv, potri = routines
+    posv, potri = routines["dposv"], routines["dpotri"]
     order, info, nrhs = ctypes.c_int(K), ctypes.c_int(0), ctypes.c_int(0)
     k, i, m = ctypes.byref(order), ctypes.byref(info), ctypes.byref(nrhs)
-    uplo = b"L"
+    uplo = ctypes.c_char_p(b"L")
     base, step = mats.ctypes.data, K * K * 8
     rhs_base, row = rhs.ctypes.data, K * 8
     # dposv factors and solves in one call, dpotri inverts from the factor: two calls per matrix,
     # each a GIL hand-over between the two threads (three calls: the iteration 7 % slower)
+    matrix, vectors = ctypes.c_void_p(), ctypes.c_void_p()
     for x, (start, count) in enumerate(zip(starts.tolist(), counts.tolist())):
-        nrhs.value = count
-        posv(uplo, k, m, base + x * step, k, rhs_base + start * row, k, i)
+        nrhs.value, matrix.value, vectors.value = count, base + x * step, rhs_base + start * row
+        posv(uplo, k, m, matrix, k, vectors, k, i)
         if info.value != 0:
             raise np.linalg.LinAlgError(f"matrix {x} of the batch is not positive definite")
     logdet = 2.0 * np.log(np.einsum("xii->xi", mats)).sum(axis=1)
     for x in range(n):
-        potri(uplo, k, base + x * step, k, i)
+        matrix.value = base + x * step
+        potri(uplo, k, matrix, k, i)
     return logdet
 
 
@@ -106,3 +125,83 @@ def _numpy_factor_solve_invert(mats, rhs, starts, counts):
     rows = np.repeat(np.asarray(starts, dtype=np.intp) - before, counts) + np.arange(counts.sum())
     rhs[rows] = np.einsum("xij,xj->xi", mats[owner], rhs[rows])
     return logdet
+
+
+def gaussian_moments(packed: np.ndarray, diagonal: np.ndarray, rhs: np.ndarray, starts: np.ndarray,
+                     counts: np.ndarray, rows_out: np.ndarray, second: np.ndarray, use_lapack: bool = True) -> np.ndarray:
+    """Gaussian posteriors from packed precisions, their second moments written packed.
+
+    For x in range(len(packed)): A = packed[x] (upper triangle, packed.py's layout, which is
+    LAPACK's 'L' packed one) + diag(diagonal). In place, the rows r of rhs[starts[x]:starts[x] +
+    counts[x]] become the means A^-1 r, and second[rows_out[r]] gets the packed A^-1 + m m^T of
+    each. Returns log|A^-1| per matrix. Raises np.linalg.LinAlgError for a matrix that is not
+    positive definite.
+
+    Each matrix is unpacked (dtpttr), shifted (daxpy), factorised and solved (dposv), inverted
+    (dpotri), given m m^T (dsyr) and repacked (dtrttp) while it sits in the L1 cache: as numpy
+    passes over blocks of 256 matrices the same work read each block from memory four times.
+    The calls are few on purpose: in two threads each ctypes call is a GIL hand-over, and each
+    call per matrix more (a scaling, a copy of the diagonal) cost 25-45 ms over 6 510 matrices,
+    measured; the caller folds any scale into the precisions and reads the variances off the
+    second moments."""
+    n, P = packed.shape
+    K = rhs.shape[1]
+    if not all(a.flags.c_contiguous and a.dtype == np.float64 for a in (packed, rhs, second)):
+        raise ValueError("gaussian_moments needs C-contiguous float64 arrays")
+    routines = _routines() if use_lapack else None
+    if routines is None:
+        return _numpy_gaussian_moments(packed, diagonal, rhs, starts, counts, rows_out, second)
+    tpttr, axpy, posv, copy = routines["dtpttr"], routines["daxpy"], routines["dposv"], routines["dcopy"]
+    potri, syr, trttp = routines["dpotri"], routines["dsyr"], routines["dtrttp"]
+    order, square, stride, unit, nrhs, info = (ctypes.c_int(v) for v in (K, K * K, K + 1, 1, 0, 0))
+    k, kk, kp, o, m, i = (ctypes.byref(v) for v in (order, square, stride, unit, nrhs, info))
+    one = ctypes.c_double(1.0)
+    a1 = ctypes.byref(one)
+    uplo = ctypes.c_char_p(b"L")
+    work = np.empty((2, K, K))
+    matrix, spare = ctypes.c_void_p(work.ctypes.data), ctypes.c_void_p(work.ctypes.data + K * K * 8)
+    shift = np.ascontiguousarray(np.broadcast_to(diagonal, (K,)), dtype=float)
+    shift_at = ctypes.c_void_p(shift.ctypes.data)
+    logdiag = np.empty((n, K))
+    # every address computed before the loop: Python work in it holds the GIL
+    packed_at = (packed.ctypes.data + P * 8 * np.arange(n)).tolist()
+    logdiag_at = (logdiag.ctypes.data + K * 8 * np.arange(n)).tolist()
+    row_at = (rhs.ctypes.data + K * 8 * np.arange(len(rhs))).tolist()
+    second_at = (second.ctypes.data + P * 8 * np.asarray(rows_out)).tolist()
+    source, vectors, diagonal_out, target = (ctypes.c_void_p() for _ in range(4))
+    for x, (count, start) in enumerate(zip(counts.tolist(), starts.tolist())):
+        source.value, vectors.value, nrhs.value = packed_at[x], row_at[start] if count else 0, count
+        tpttr(uplo, k, source, matrix, k, i)
+        axpy(k, a1, shift_at, o, matrix, kp)
+        posv(uplo, k, m, matrix, k, vectors, k, i)
+        if info.value != 0:
+            raise np.linalg.LinAlgError(f"matrix {x} of the batch is not positive definite")
+        diagonal_out.value = logdiag_at[x]
+        copy(k, matrix, kp, diagonal_out, o)
+        potri(uplo, k, matrix, k, i)
+        if count == 1:
+            target.value = second_at[start]
+            syr(uplo, k, a1, vectors, o, matrix, k)
+            trttp(uplo, k, matrix, k, target, i)
+        else:  # the covariance is shared: each row's m m^T goes onto a copy
+            for row in range(start, start + count):
+                vectors.value, target.value = row_at[row], second_at[row]
+                copy(kk, matrix, o, spare, o)
+                syr(uplo, k, a1, vectors, o, spare, k)
+                trttp(uplo, k, spare, k, target, i)
+    return -2.0 * np.log(logdiag).sum(axis=1)
+
+
+def _numpy_gaussian_moments(packed, diagonal, rhs, starts, counts, rows_out, second):
+    """gaussian_moments with numpy's batched loops (LU inverse)."""
+    from .packed import pack_upper_plus_outer, unpack
+    K = rhs.shape[1]
+    prec = unpack(packed, K) + np.diag(np.broadcast_to(diagonal, (K,)))
+    cov = np.linalg.inv(prec)
+    counts = np.asarray(counts, dtype=np.intp)
+    owner = np.repeat(np.arange(len(packed)), counts)
+    rows = np.repeat(np.asarray(starts, dtype=np.intp), counts) + (np.arange(counts.sum())
+                                                                   - np.repeat(np.cumsum(counts) - counts, counts))
+    rhs[rows] = np.einsum("xij,xj->xi", cov[owner], rhs[rows])
+    second[np.asarray(rows_out)[rows]] = pack_upper_plus_outer(cov[owner], rhs[rows], np.empty((len(rows), packed.shape[1])))
+    return -2.0 * np.log(np.einsum("xii->xi", np.linalg.cholesky(prec))).sum(axis=1)  # raises if not SPD
