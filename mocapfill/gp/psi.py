@@ -14,7 +14,9 @@ from __future__ import annotations
 import numpy as np
 
 
-def psi_stats(mu: np.ndarray, S: np.ndarray, Z: np.ndarray, log_params: np.ndarray):
+def psi_stats(mu: np.ndarray, S: np.ndarray, Z: np.ndarray, log_params: np.ndarray, with_parts: bool = False):
+    """(psi0, Psi1, Psi2); with_parts, also the intermediate arrays psi_grads reuses at the same
+    point (an L-BFGS evaluation asks for the value and the gradient together)."""
     s2, L = np.exp(log_params[0]), np.exp(2 * log_params[1:])  # L = l^2
     T = mu.shape[0]
     psi0 = T * s2
@@ -27,18 +29,21 @@ def psi_stats(mu: np.ndarray, S: np.ndarray, Z: np.ndarray, log_params: np.ndarr
     e = mu[:, None, None, :] - zbar[None]       # [T, M, M, Q]
     log_t = (-0.5 * np.log(b / L).sum(1))[:, None, None] - (e ** 2 / b[:, None, None, :]).sum(3)
     psi2_t = s2 ** 2 * np.exp(log_t - (delta ** 2 / (4 * L)).sum(2)[None])
+    if with_parts:
+        return psi0, psi1, psi2_t.sum(0), (psi1, a, d, b, delta, e, psi2_t)
     return psi0, psi1, psi2_t.sum(0)
 
 
-def psi_grads(mu, S, Z, log_params, g0: float, G1: np.ndarray, G2: np.ndarray):
+def psi_grads(mu, S, Z, log_params, g0: float, G1: np.ndarray, G2: np.ndarray, parts=None):
     """Gradients of g0 psi0 + sum(G1 * Psi1) + sum(G2 * Psi2) w.r.t. mu, S, Z and the
-    log-parameters [log s2, log l_q]. G2 is taken symmetric."""
+    log-parameters [log s2, log l_q]. G2 is taken symmetric. `parts`: psi_stats(...,
+    with_parts=True)[3] at the same point, or None to recompute them."""
     s2, L = np.exp(log_params[0]), np.exp(2 * log_params[1:])
     T = mu.shape[0]
     G2 = 0.5 * (G2 + G2.T)
-    _, psi1, _ = psi_stats(mu, S, Z, log_params)
-    a = L + S
-    d = mu[:, None, :] - Z[None, :, :]
+    if parts is None:
+        parts = psi_stats(mu, S, Z, log_params, with_parts=True)[3]
+    psi1, a, d, b, delta, e, psi2_t = parts
     W1 = G1 * psi1                               # [T, M]
     g_mu = -np.einsum("tm,tmq->tq", W1, d / a[:, None, :])
     g_Z = np.einsum("tm,tmq->mq", W1, d / a[:, None, :])
@@ -46,12 +51,6 @@ def psi_grads(mu, S, Z, log_params, g0: float, G1: np.ndarray, G2: np.ndarray):
     g_L = np.einsum("tm,tmq->q", W1, -0.5 / a[:, None, :] + 0.5 / L + 0.5 * d ** 2 / a[:, None, :] ** 2)
     g_logs2 = g0 * T * s2 + W1.sum()
     # Psi2, term by term over t
-    b = L + 2 * S
-    delta = Z[:, None, :] - Z[None, :, :]
-    zbar = 0.5 * (Z[:, None, :] + Z[None, :, :])
-    e = mu[:, None, None, :] - zbar[None]
-    log_t = (-0.5 * np.log(b / L).sum(1))[:, None, None] - (e ** 2 / b[:, None, None, :]).sum(3)
-    psi2_t = s2 ** 2 * np.exp(log_t - (delta ** 2 / (4 * L)).sum(2)[None])
     W2 = G2[None] * psi2_t                       # [T, M, M]
     bb = b[:, None, None, :]
     g_mu += np.einsum("tmn,tmnq->tq", W2, -2 * e / bb)

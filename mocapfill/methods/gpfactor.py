@@ -94,16 +94,16 @@ class GPDSPrior:
         se, kt, Z, mubar, log_lam = self.unpack(self.pack() if theta is None else theta)
         Kt = kernels.compound(self.t, None, kt)
         mu, S, parts = latent.posterior(Kt, mubar, log_lam)
-        psi0, psi1, psi2 = psi.psi_stats(mu, S, Z, se)
+        psi0, psi1, psi2, psi_parts = psi.psi_stats(mu, S, Z, se, with_parts=True)
         Kmm = kernels.se(Z, Z, se) + JITTER * np.eye(self.M)
-        cache = (Kt, mu, S, parts)
+        cache = (Kt, mu, S, parts, psi_parts)
         return psi0, psi1, psi2, Kmm, latent.kl(Kt, mubar, parts), cache
 
     def gradient(self, theta, cache, g0, G1, G2, GK):
         """Gradient of g0 psi0 + <G1, Psi1> + <G2, Psi2> + <GK, K_MM> - KL w.r.t. theta."""
         se, kt, Z, mubar, log_lam = self.unpack(theta)
-        Kt, mu, S, parts = cache
-        g_mu, g_S, g_Z, g_se = psi.psi_grads(mu, S, Z, se, g0, G1, G2)
+        Kt, mu, S, parts, psi_parts = cache
+        g_mu, g_S, g_Z, g_se = psi.psi_grads(mu, S, Z, se, g0, G1, G2, psi_parts)
         gk_se, gA, gB = kernels.se_grad(Z, Z, se, GK)
         g_se = g_se + gk_se
         g_Z = g_Z + gA + gB
