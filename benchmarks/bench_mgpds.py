@@ -14,7 +14,11 @@ q(f_ti) has TD/3 distinct precisions to invert; `entries` removes coordinates in
 worst case: TD distinct precisions). For each it also times the batched Cholesky and inverse of
 that many N_h x N_h matrices alone (two threads; spd.py's LAPACK loop, and numpy's
 cholesky + inv for comparison): the part of the iteration no product can bound. `--full` also
-times a whole fit with the default settings (target: under 5 minutes).
+times a whole fit with the default settings (target: under 5 minutes); random data converge in
+a few dozen iterations, so `--real DATA_DIR` times one on real recordings of that size: both
+HDM05 trials of DATA_DIR (../shared/data) cut into 70-frame windows at 30 fps overlapping by
+80 % (N = 170 sequences, T = 70), the first D / 3 of their 44 markers in file order (the thesis
+does not name its 31), whole markers removed by Algorithm 1 at 60 %.
 """
 import argparse
 import resource
@@ -75,6 +79,36 @@ def inversion_seconds(count, K, rng):
     return times
 
 
+def real_fit(data_dir: str, K: int, D: int):
+    """One Multi-GPDS fit, default settings, on windows of the two HDM05 trials (the benchmark's
+    damage and pipeline, repetition 0 of ratio 0.6), D / 3 markers."""
+    import dataclasses
+    from pathlib import Path
+
+    from mocapfill import benchmark, pipeline
+    paths = [str(Path(data_dir) / name) for name in ("HDM_bd_05-01_01_120.c3d", "HDM_mm_01-02_03_120.c3d")]
+    mask = benchmark.MaskOptions(ratio=0.6, algorithm=1, lam=2.0, unit="marker", segment_seconds=2.3333333,
+                                 units_frac=1.0)
+    options = benchmark.BenchmarkOptions(methods=("mgpds",), ratios=(0.6,), repetitions=1, mask=mask,
+                                         processing=pipeline.Processing(2.3333333, 0.8, 70, 30.0))
+    recordings = [dataclasses.replace(r, values=r.values[:, :D], labels=r.labels[:D // 3], original=None)
+                  for r in benchmark.load(paths, options)]
+    seed = benchmark.cell_seed(0, 0, 0)
+    removed = [benchmark.damage(r, mask, np.random.default_rng([seed, 0, j])) for j, r in enumerate(recordings)]
+    damaged = [np.where(m, np.nan, r.values) for r, m in zip(recordings, removed)]
+    started = time.perf_counter()
+    filled = pipeline.complete(recordings, damaged, get("mgpds")(n_factors=K), np.random.default_rng([seed, 1]),
+                               options.processing)
+    seconds = time.perf_counter() - started
+    N, T, D = filled.completion.mean.shape
+    info = filled.completion.info
+    flat = np.concatenate([(f - r.values)[m] for f, r, m in zip(filled.values, recordings, removed)])
+    rmse = float(np.sqrt(np.mean(flat ** 2))) / filled.sequences.scale
+    print(f"real recordings (HDM05, N={N} T={T} D={D}, 60% missing by Algorithm 1): whole fit, default settings: "
+          f"{seconds:.1f} s, {info['iterations']} iterations, converged {info['converged']}, "
+          f"normalised RMSE {rmse:.3f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
@@ -83,6 +117,7 @@ def main():
     ap.add_argument("--T", type=int, default=70)
     ap.add_argument("--D", type=int, default=93)
     ap.add_argument("--K", type=int, default=64)
+    ap.add_argument("--real", metavar="DATA_DIR", help="also time a whole fit on the HDM05 trials in DATA_DIR")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     N, T, D, K = args.N, args.T, args.D, args.K
@@ -123,6 +158,8 @@ def main():
             print(f"  full fit, default settings: {time.perf_counter() - started:.1f} s, "
                   f"{c.info['iterations']} iterations")
         del s, model
+    if args.real:
+        real_fit(args.real, args.K, args.D)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak memory: {peak:.0f} MB (target < 2048)")
 
