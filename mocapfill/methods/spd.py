@@ -38,7 +38,6 @@ _SIGNATURES = {
     "dtrttp": ("lapack", f"void (char *, int *, {_LAPACK}, int *, {_LAPACK}, int *)"),
     "daxpy": ("blas", f"void (int *, {_BLAS}, {_BLAS}, int *, {_BLAS}, int *)"),
     "dcopy": ("blas", f"void (int *, {_BLAS}, int *, {_BLAS}, int *)"),
-    "dscal": ("blas", f"void (int *, {_BLAS}, {_BLAS}, int *)"),
     "dsyr": ("blas", f"void (char *, int *, {_BLAS}, {_BLAS}, int *, {_BLAS}, int *)"),
 }
 
@@ -119,12 +118,18 @@ def _numpy_factor_solve_invert(mats, rhs, starts, counts):
     full = np.triu(mats) + np.swapaxes(np.triu(mats, 1), -1, -2)
     logdet = 2.0 * np.log(np.einsum("xii->xi", np.linalg.cholesky(full))).sum(axis=1)
     mats[:] = np.linalg.inv(full)
-    counts = np.asarray(counts, dtype=np.intp)
-    owner = np.repeat(np.arange(len(mats)), counts)
-    before = np.cumsum(counts) - counts  # rows of the matrices before x, within this batch
-    rows = np.repeat(np.asarray(starts, dtype=np.intp) - before, counts) + np.arange(counts.sum())
+    owner, rows = _owned_rows(starts, counts)
     rhs[rows] = np.einsum("xij,xj->xi", mats[owner], rhs[rows])
     return logdet
+
+
+def _owned_rows(starts, counts):
+    """For the numpy paths: the matrix owning each right-hand side, and that row's index in rhs
+    (rows starts[x] .. starts[x] + counts[x] - 1 belong to matrix x)."""
+    counts = np.asarray(counts, dtype=np.intp)
+    owner = np.repeat(np.arange(len(counts)), counts)
+    before = np.cumsum(counts) - counts  # rows of the matrices before x, within this batch
+    return owner, np.repeat(np.asarray(starts, dtype=np.intp) - before, counts) + np.arange(counts.sum())
 
 
 def gaussian_moments(packed: np.ndarray, diagonal: np.ndarray, rhs: np.ndarray, starts: np.ndarray,
@@ -198,10 +203,7 @@ def _numpy_gaussian_moments(packed, diagonal, rhs, starts, counts, rows_out, sec
     K = rhs.shape[1]
     prec = unpack(packed, K) + np.diag(np.broadcast_to(diagonal, (K,)))
     cov = np.linalg.inv(prec)
-    counts = np.asarray(counts, dtype=np.intp)
-    owner = np.repeat(np.arange(len(packed)), counts)
-    rows = np.repeat(np.asarray(starts, dtype=np.intp), counts) + (np.arange(counts.sum())
-                                                                   - np.repeat(np.cumsum(counts) - counts, counts))
+    owner, rows = _owned_rows(starts, counts)
     rhs[rows] = np.einsum("xij,xj->xi", cov[owner], rhs[rows])
     second[np.asarray(rows_out)[rows]] = pack_upper_plus_outer(cov[owner], rhs[rows], np.empty((len(rows), packed.shape[1])))
     return -2.0 * np.log(np.einsum("xii->xi", np.linalg.cholesky(prec))).sum(axis=1)  # raises if not SPD
