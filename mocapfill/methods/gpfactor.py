@@ -327,7 +327,8 @@ class GPFactorModel(Method):
         s.OW2_weight = weight
 
     def _masked_w2_rows(self, s):
-        """s.OW2 with one row per column (t, i)."""
+        """s.OW2 with one row per column (t, i), still times s.OW2_weight (AR1, its one reader,
+        makes it with weight 1)."""
         return s.OW2 if s.pattern_of is None else np.take(s.OW2, s.pattern_of, axis=0)
 
     def _update_w(self, s):
