@@ -37,6 +37,80 @@ def test_collapsed_objective_gradient(prior_class, Q):
     assert rel_err(grad, numeric) < 1e-5, rel_err(grad, numeric)
 
 
+def fd4(f, x, h):
+    """Fourth-order central differences: truncation O(h^4), so h can be large enough that the
+    objective's round-off (values of 1e6 nats) does not swamp the difference."""
+    g = np.zeros_like(x)
+    for i in range(len(x)):
+        e = np.zeros_like(x)
+        e[i] = h
+        g[i] = (-f(x + 2 * e) + 8 * f(x + e) - 8 * f(x - e) + f(x - 2 * e)) / (12 * h)
+    return g
+
+
+@pytest.mark.parametrize("prior_class", [GPDSPrior, TimeGPPrior])
+@pytest.mark.parametrize("eta", [1e3, 1e4])
+def test_collapsed_objective_gradient_where_the_direct_form_fails(prior_class, eta):
+    """At the thesis's size (T = 70, M = 20) and the factor precisions real recordings reach
+    (eta 1e3..2e4 on HDM05), K_MM and K_MM + eta Psi2 are ill-conditioned. The direct form of
+    eq. 6.44 had gradients wrong by a factor of 1e2..1e5 here (GPDS) and 3e-4 (Multi-GP); the
+    whitened form must still agree with finite differences."""
+    rng = np.random.default_rng(0)
+    T, D, M = 70, 30, 20
+    t = np.linspace(0, 1, T)
+    F = np.sin(2 * np.pi * t[:, None] * rng.uniform(0.5, 1.5, D) + rng.uniform(0, 6, D)) + 0.02 * rng.normal(size=(T, D))
+    prior = prior_class(t, M, 1, F, np.random.default_rng(5))
+    theta = prior.pack()
+    value, grad = collapsed_objective(prior, theta, eta, F)
+    numeric = fd4(lambda x: collapsed_objective(prior, x, eta, F, want_grad=False)[0], theta, 1e-3)
+    assert rel_err(grad, numeric) < 1e-5, rel_err(grad, numeric)
+
+
+@pytest.mark.parametrize("name", ["mgpds", "multigp"])
+def test_whitened_inducing_posterior_is_eqs_6_29_to_6_35(name):
+    """q(u), <phi>, <phi^T phi> and KL(q(u) || p(u)) as the model keeps them (whitened) against
+    the textbook forms with explicit inverses, on a small well-conditioned problem."""
+    clean, Y, rng = model_data(2)
+    Y[rng.random(Y.shape) < 0.4] = np.nan
+    model = methods.get(name)(n_factors=3, n_inducing=6)
+    s = model._init(Y, np.random.default_rng(0))
+    for _ in range(2):
+        for step in (model._update_w, model._update_f, model._update_u, model._update_precisions):
+            step(s)
+    model._update_u(s)  # at the current eta
+    F3 = s.mf.reshape(s.T, s.D, s.K)
+    fphi = s.fphi = model._f_minus_phi(s)
+    for j in range(s.K):
+        psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
+        eta = s.eta[j]
+        A = np.linalg.inv(Kmm + eta * psi2)
+        S_u = Kmm @ A @ Kmm                                   # eq. 6.30
+        mu_u = eta * Kmm @ A @ psi1.T @ F3[:, :, j]           # eq. 6.31 (ERRATA)
+        L = s.white[j][0]
+        np.testing.assert_allclose(L @ s.u_cov[j] @ L.T, S_u, rtol=1e-7, atol=1e-10)
+        np.testing.assert_allclose(L @ s.u_mean[j], mu_u, rtol=1e-7, atol=1e-10)
+        Kinv = np.linalg.inv(Kmm)
+        np.testing.assert_allclose(s.mphi[:, :, j], psi1 @ Kinv @ mu_u, rtol=1e-7, atol=1e-10)  # eq. 6.32
+        KpK = Kinv @ psi2 @ Kinv
+        phiphi = s.D * (psi0 - np.sum(Kinv * psi2) + np.sum(KpK * S_u)) + np.sum(mu_u * (KpK @ mu_u))
+        ff = (s.mf[:, j] ** 2).sum() + s.var_f[:, j].sum()
+        cross = np.sum(s.mf[:, j] * s.mphi[:, :, j].ravel())
+        assert fphi[j] == pytest.approx(ff - 2 * cross + phiphi, rel=1e-9)
+    # KL(q(u) || p(u)) of all factors: the bound's factor part less what does not involve u
+    kl_u = 0.0
+    for j in range(s.K):
+        psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
+        L = s.white[j][0]
+        S_u, mu_u, Kinv = L @ s.u_cov[j] @ L.T, L @ s.u_mean[j], np.linalg.inv(Kmm)
+        kl_u += 0.5 * (s.D * (np.sum(Kinv * S_u) - s.M + np.linalg.slogdet(Kmm)[1] - np.linalg.slogdet(S_u)[1])
+                       + np.sum(mu_u * (Kinv @ mu_u))) + kl
+    from scipy.special import digamma
+    e_ln_eta = digamma(s.eta_shape) - np.log(s.eta_rate)
+    rest = np.sum(s.T * s.D / 2 * e_ln_eta - s.eta * s.fphi / 2) + 0.5 * s.logdet_f.sum() \
+        + model._gamma_terms(s.eta_shape, s.eta_rate, s.eta)
+    assert model._bound_factors(s) == pytest.approx(rest - kl_u, rel=1e-10, abs=1e-6)
+
+
 @pytest.mark.parametrize("name", ["mgpds", "multigp"])
 def test_bound_never_decreases(name):
     """After every closed-form update and every hyper-parameter round the variational bound is
@@ -69,11 +143,11 @@ def test_a_hyper_parameter_round_that_lowers_the_bound_is_undone(name):
     model = methods.get(name)(**kwargs)
 
     def extreme(s):
-        for prior in s.priors:
+        for j, prior in enumerate(s.priors):
             theta = prior.pack()
             theta[:4] = 11.5  # log variances and length-scales near the box's edge
             prior.set(theta)
-            s.stats[s.priors.index(prior)] = prior.statistics()
+            model._set_statistics(s, j)
 
     model._optimise_hyper = extreme
     forced = model.fit(Y, np.random.default_rng(0))

@@ -19,6 +19,9 @@ Choices where the text is silent or garbled (each noted where it is used):
 - The Gamma hyper-priors (a, b) are not given: a = b = 1e-3 (vague).
 - The precisions get Gamma posteriors q(gamma), q(eta), q(beta) whose means are eqs. 6.36-6.38;
   the bound below uses their full expectations (digamma terms).
+- Eqs. 6.29-6.35 and 6.44 are evaluated in the basis whitened by K_MM's Cholesky factor
+  (`whiten`): the same quantities, but the thesis's forms (K_MM^-1 and (K_MM + eta Psi2)^-1
+  apart) have no correct digit left at the factor precisions real recordings reach.
 """
 from __future__ import annotations
 
@@ -157,29 +160,65 @@ class TimeGPPrior:
 
 # ---------------------------------------------------------------- the model
 
+def whiten(stats, strict: bool = True):
+    """K_MM = L L^T and the whitened statistics C = L^-1 Psi2 L^-T, Psi1 L^-T.
+
+    Everything the inducing outputs touch is computed in this basis. In it K_MM + eta Psi2 =
+    L (I + eta C) L^T, and I + eta C has eigenvalues in [1, 1 + eta psi0]: well conditioned for
+    any eta. The direct forms (K_MM^-1 and (K_MM + eta Psi2)^-1 separately, their difference in
+    the gradient) lose every digit on real recordings: at eta 1e3..2e4 (HDM05, after 60
+    iterations) the objective was noisy by 0.2..12 nats over steps of 1e-6 and its gradient was
+    wrong by orders of magnitude, so L-BFGS line searches failed and one factor's garbage step
+    (7e6 'nats' better) undid whole rounds. Not strict, K_MM gets jitter if it needs it (only a
+    start can: an accepted step passed the strict Cholesky of collapsed_objective)."""
+    psi0, psi1, psi2, Kmm = stats[:4]
+    L = np.linalg.cholesky(Kmm) if strict else kernels.chol(Kmm)
+    C = _tri(L, _tri(L, psi2).T)
+    return L, 0.5 * (C + C.T), _tri(L, psi1.T).T
+
+
+def _tri(L, B, trans=0):
+    return scipy.linalg.solve_triangular(L, B, lower=True, trans=trans, check_finite=False)
+
+
 def collapsed_objective(prior, theta, eta: float, F: np.ndarray, want_grad: bool = True):
     """Eq. 6.44 for one factor (constants in theta dropped), and its gradient.
 
     L = D [1/2 ln|K| - 1/2 ln|K + eta Psi2| - eta/2 psi0 + eta/2 tr(K^-1 Psi2)]
-        + eta^2/2 tr(A P P^T) - KL(q(X) || p(X)),   A = (K + eta Psi2)^-1,  P = Psi1^T F.
-    """
+        + eta^2/2 tr(A P P^T) - KL(q(X) || p(X)),   A = (K + eta Psi2)^-1,  P = Psi1^T F,
+    evaluated whitened (see `whiten`; B = I + eta C):
+        = D [-1/2 ln|B| - eta/2 psi0 + eta/2 tr C] + eta^2/2 |chol(B)^-1 L^-1 P|^2 - KL.
+    Raises LinAlgError where the statistics are not numerically valid (K_MM or B not positive
+    definite, or tr(K^-1 Psi2) > psi0, which the Nystrom bound Q_ff <= K_ff forbids), so that a
+    line search steps back instead of reading round-off as a better bound."""
     D = F.shape[1]
-    psi0, psi1, psi2, Kmm, kl, cache = prior.statistics(theta)
-    Lk = kernels.chol(Kmm)
-    B = Kmm + eta * psi2
-    Lb = kernels.chol(B)
-    Kinv = scipy.linalg.cho_solve((Lk, True), np.eye(len(Kmm)))
-    A = scipy.linalg.cho_solve((Lb, True), np.eye(len(Kmm)))
+    stats = prior.statistics(theta)
+    psi0, psi1, psi2, Kmm, kl, cache = stats
+    L, C, _ = whiten(stats)
+    M = len(Kmm)
+    trace_C = np.trace(C)
+    if not trace_C <= psi0 * (1 + 1e-8) + 1e-12:
+        raise np.linalg.LinAlgError("tr(K^-1 Psi2) > psi0: K_MM too ill-conditioned here")
+    Lb = np.linalg.cholesky(np.eye(M) + eta * C)
     P = psi1.T @ F
-    PP = P @ P.T
-    value = (D * (np.log(np.diag(Lk)).sum() - np.log(np.diag(Lb)).sum() - 0.5 * eta * psi0
-                  + 0.5 * eta * np.sum(Kinv * psi2)) + 0.5 * eta ** 2 * np.sum(A * PP) - kl)
+    Pw = _tri(L, P)
+    R = _tri(Lb, Pw)
+    value = D * (-np.log(np.diag(Lb)).sum() - 0.5 * eta * psi0 + 0.5 * eta * trace_C) + 0.5 * eta ** 2 * np.sum(R * R) - kl
     if not want_grad:
         return value, None
-    APPA = A @ PP @ A
-    GK = D * (0.5 * Kinv - 0.5 * A - 0.5 * eta * Kinv @ psi2 @ Kinv) - 0.5 * eta ** 2 * APPA
-    G2 = D * (-0.5 * eta * A + 0.5 * eta * Kinv) - 0.5 * eta ** 3 * APPA
-    G1 = eta ** 2 * F @ P.T @ A
+    # with B^-1 C = C B^-1 (they commute): K^-1 - A = eta L^-T C B^-1 L^-1 and
+    # K^-1 - A - eta K^-1 Psi2 K^-1 = -eta^2 L^-T C B^-1 C L^-1, free of cancellation
+    BiC = scipy.linalg.cho_solve((Lb, True), C, check_finite=False)
+    BiC = 0.5 * (BiC + BiC.T)
+    AP = _tri(L, scipy.linalg.cho_solve((Lb, True), Pw, check_finite=False), trans=1)
+    APPA = AP @ AP.T
+
+    def unwhiten(X):  # L^-T X L^-1 for symmetric X
+        return _tri(L, _tri(L, X, trans=1).T, trans=1)
+
+    GK = unwhiten(-0.5 * D * eta ** 2 * (C @ BiC)) - 0.5 * eta ** 2 * APPA
+    G2 = unwhiten(0.5 * D * eta ** 2 * BiC) - 0.5 * eta ** 3 * APPA
+    G1 = eta ** 2 * F @ AP.T
     g0 = -0.5 * D * eta
     return value, prior.gradient(theta, cache, g0, G1, G2, GK)
 
@@ -303,10 +342,16 @@ class GPFactorModel(Method):
     def _init_priors(self, s, rng):
         F3 = s.mf.reshape(s.T, s.D, s.K)
         s.priors = [self.prior_class(s.t, s.M, self.latent_dim, F3[:, :, j], rng) for j in range(s.K)]
-        s.stats = [p.statistics() for p in s.priors]
-        s.mu_u = [None] * s.K
-        s.S_u = [None] * s.K
+        s.stats, s.white = [None] * s.K, [None] * s.K
+        for j in range(s.K):
+            self._set_statistics(s, j)
+        s.u_mean, s.u_cov, s.u_logdet = [None] * s.K, [None] * s.K, np.zeros(s.K)
         self._update_u(s)
+
+    def _set_statistics(self, s, j):
+        """Factor j's psi statistics and K_MM at its current parameters, and their whitened forms."""
+        s.stats[j] = s.priors[j].statistics()
+        s.white[j] = whiten(s.stats[j], strict=False)
 
     # ---- closed-form updates
     def _masked_f2(self, s):
@@ -348,16 +393,19 @@ class GPFactorModel(Method):
 
     def _update_u(self, s):
         """Eqs. 6.29-6.35 per factor: Sigma_u = K A K, mu_u = eta K A Psi1^T mu_f (ERRATA),
-        <phi> = Psi1 K^-1 mu_u."""
+        <phi> = Psi1 K^-1 mu_u; kept whitened (`whiten`): with K = L L^T and B = I + eta C,
+        L^-1 Sigma_u L^-T = B^-1 (s.u_cov), L^-1 mu_u = eta B^-1 L^-1 Psi1^T mu_f (s.u_mean),
+        ln|B| (s.u_logdet) and <phi> = (Psi1 L^-T) L^-1 mu_u."""
         by_factor = np.ascontiguousarray(s.mf.reshape(s.T, s.D, s.K).transpose(2, 0, 1))  # [Nh, T, D]
         mphi = np.empty_like(by_factor)
+        eye = np.eye(s.M)
         for j in range(s.K):
-            psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
-            A = _spd_inv(Kmm + s.eta[j] * psi2)
-            s.S_u[j] = Kmm @ A @ Kmm
-            projected = s.eta[j] * A @ (psi1.T @ by_factor[j])
-            s.mu_u[j] = Kmm @ projected       # [M, D]
-            mphi[j] = psi1 @ projected        # eq. 6.32, = Psi1 K^-1 mu_u
+            L, C, psi1w = s.white[j]
+            Lb = kernels.chol(eye + s.eta[j] * C)
+            s.u_cov[j] = scipy.linalg.cho_solve((Lb, True), eye, check_finite=False)
+            s.u_logdet[j] = 2 * np.log(np.diag(Lb)).sum()
+            s.u_mean[j] = s.eta[j] * s.u_cov[j] @ (psi1w.T @ by_factor[j])  # [M, D]
+            mphi[j] = psi1w @ s.u_mean[j]     # eq. 6.32
         s.mphi = np.ascontiguousarray(mphi.transpose(1, 2, 0))  # [T, D, Nh]
 
     def _f_minus_phi(self, s):
@@ -367,12 +415,13 @@ class GPFactorModel(Method):
         cross = np.einsum("xk,xk->k", s.mf, s.mphi.reshape(-1, s.K))
         phiphi = np.empty(s.K)
         for j in range(s.K):
-            psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
-            Kinv = _spd_inv(Kmm)
-            KpK = Kinv @ psi2 @ Kinv
-            # tr<S_j> = psi0 - tr(K^-1 Psi2) >= 0 (eq. 6.35); round-off can push it below
-            trace_S = max(psi0 - np.sum(Kinv * psi2), 0.0)
-            phiphi[j] = s.D * (trace_S + np.sum(KpK * s.S_u[j])) + np.sum(s.mu_u[j] * (KpK @ s.mu_u[j]))
+            psi0 = s.stats[j][0]
+            L, C, _ = s.white[j]
+            # tr<S_j> = psi0 - tr(K^-1 Psi2) >= 0 (eq. 6.35); round-off can push it below.
+            # Whitened: tr(K^-1 Psi2 K^-1 Sigma_u) = tr(C B^-1), mu_u^T K^-1 Psi2 K^-1 mu_u -> u^T C u
+            trace_S = max(psi0 - np.trace(C), 0.0)
+            u = s.u_mean[j]
+            phiphi[j] = s.D * (trace_S + np.sum(C * s.u_cov[j])) + np.sum(u * (C @ u))
         return np.maximum(ff - 2 * cross + phiphi, 1e-12 * np.maximum(ff, 1e-300))
 
     def _expected_sq_error(self, s):
@@ -439,7 +488,7 @@ class GPFactorModel(Method):
                                              bounds=prior.bounds(), options={"maxiter": self.n_gd})
             if np.isfinite(result.fun) and result.fun <= f0:  # keep only an improvement of the bound
                 prior.set(result.x)
-                s.stats[j] = prior.statistics()
+                self._set_statistics(s, j)
 
     def _hyper_round(self, s):
         """Eqs. 6.43-6.45, then q(u) and the precisions again; the round is undone when the full
@@ -486,13 +535,9 @@ class GPFactorModel(Method):
         e_ln_eta = digamma(s.eta_shape) - np.log(s.eta_rate)
         value = np.sum(s.T * s.D / 2 * e_ln_eta - s.eta * s.fphi / 2) + 0.5 * s.logdet_f.sum()
         for j in range(s.K):
-            psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
-            Kinv = _spd_inv(Kmm)
-            ld_k = np.linalg.slogdet(Kmm)[1]
-            ld_su = np.linalg.slogdet(s.S_u[j])[1]
-            value -= 0.5 * (s.D * (np.sum(Kinv * s.S_u[j]) - s.M + ld_k - ld_su)
-                            + np.sum(s.mu_u[j] * (Kinv @ s.mu_u[j])))
-            value -= kl
+            # KL(q(u_j) || p(u_j)) whitened: tr(K^-1 Sigma_u) = tr B^-1, ln|K| - ln|Sigma_u| = ln|B|
+            value -= 0.5 * (s.D * (np.trace(s.u_cov[j]) - s.M + s.u_logdet[j]) + np.sum(s.u_mean[j] ** 2))
+            value -= s.stats[j][4]  # KL(q(X_j) || p(X_j))
         return value + self._gamma_terms(s.eta_shape, s.eta_rate, s.eta)
 
     def _gamma_terms(self, shape, rate, mean) -> float:
@@ -538,12 +583,6 @@ class GPFactorModel(Method):
 
 def _gamma_entropy(shape, rate):
     return shape - np.log(rate) + gammaln(shape) + (1 - shape) * digamma(shape)
-
-
-def _spd_inv(K: np.ndarray) -> np.ndarray:
-    """Inverse of one SPD matrix through its (jittered if need be) Cholesky factor."""
-    L = kernels.chol(K)
-    return scipy.linalg.cho_solve((L, True), np.eye(len(K)))
 
 
 CHUNK = 256  # precisions per pass: temporaries of 8 MB are reused by the allocator, where
@@ -699,7 +738,8 @@ class VBMC(GPFactorModel):
 
 
 class MultiGPDS(GPFactorModel):
-    version = 3  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations
+    version = 4  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
+    # 4: q(u) and eq. 6.44 whitened (whiten)
     name = "mgpds"
     summary = "Multi-GPDS: shared dictionary of GPDS factors, variational Bayes (thesis ch. 6)"
     reference = "thesis section 6.2"
@@ -707,7 +747,8 @@ class MultiGPDS(GPFactorModel):
 
 
 class MultiGP(GPFactorModel):
-    version = 3  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations
+    version = 4  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
+    # 4: q(u) and eq. 6.44 whitened (whiten)
     name = "multigp"
     summary = "Multi-GP: the Multi-GPDS with plain GP priors in time on the factors"
     reference = "thesis section 6.3.1.1"
