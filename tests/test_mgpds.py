@@ -86,7 +86,7 @@ def test_whitened_inducing_posterior_is_eqs_6_29_to_6_35(name):
         A = np.linalg.inv(Kmm + eta * psi2)
         S_u = Kmm @ A @ Kmm                                   # eq. 6.30
         mu_u = eta * Kmm @ A @ psi1.T @ F3[:, :, j]           # eq. 6.31 (ERRATA)
-        L = s.white[j][0]
+        L = np.linalg.inv(s.white[j][0])  # whiten keeps L^-1
         np.testing.assert_allclose(L @ s.u_cov[j] @ L.T, S_u, rtol=1e-7, atol=1e-10)
         np.testing.assert_allclose(L @ s.u_mean[j], mu_u, rtol=1e-7, atol=1e-10)
         Kinv = np.linalg.inv(Kmm)
@@ -100,7 +100,7 @@ def test_whitened_inducing_posterior_is_eqs_6_29_to_6_35(name):
     kl_u = 0.0
     for j in range(s.K):
         psi0, psi1, psi2, Kmm, kl, _ = s.stats[j]
-        L = s.white[j][0]
+        L = np.linalg.inv(s.white[j][0])  # whiten keeps L^-1
         S_u, mu_u, Kinv = L @ s.u_cov[j] @ L.T, L @ s.u_mean[j], np.linalg.inv(Kmm)
         kl_u += 0.5 * (s.D * (np.sum(Kinv * S_u) - s.M + np.linalg.slogdet(Kmm)[1] - np.linalg.slogdet(S_u)[1])
                        + np.sum(mu_u * (Kinv @ mu_u))) + kl

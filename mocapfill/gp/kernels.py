@@ -9,6 +9,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import lapack
 
 JITTER = 1e-6
 
@@ -67,13 +68,32 @@ def chol(K: np.ndarray) -> np.ndarray:
     """Cholesky factor, adding escalating jitter only when the matrix is not numerically positive
     definite (the matrices here are PSD up to round-off)."""
     try:
-        return np.linalg.cholesky(K)
+        return chol_strict(K)
     except np.linalg.LinAlgError:
         pass
     jitter = JITTER * max(np.mean(np.diag(K)), 1e-12)
     for _ in range(8):
         try:
-            return np.linalg.cholesky(K + jitter * np.eye(len(K)))
+            return chol_strict(K + jitter * np.eye(len(K)))
         except np.linalg.LinAlgError:
             jitter *= 10
     raise np.linalg.LinAlgError("matrix is not positive definite even with jitter")
+
+
+# LAPACK directly: the hyper-parameter objective factors a few 20 x 20 and 70 x 70 matrices per
+# evaluation, where numpy's and scipy.linalg's checking wrappers cost 3 to 8 times the work
+
+def chol_strict(K: np.ndarray) -> np.ndarray:
+    """Lower Cholesky factor; LinAlgError when K is not numerically positive definite."""
+    L, info = lapack.dpotrf(K, lower=1, clean=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("matrix is not positive definite")
+    return L
+
+
+def tri_inverse(L: np.ndarray) -> np.ndarray:
+    """Inverse of a lower-triangular matrix."""
+    inverse, info = lapack.dtrtri(L, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("singular triangular factor")
+    return inverse

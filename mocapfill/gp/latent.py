@@ -11,7 +11,8 @@ which is KL(q(x_q) || p(x_q)) written without K_t^-1 (S = K - K s B^-1 s K).
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
+
+from . import kernels
 
 
 def posterior(Kt: np.ndarray, mubar: np.ndarray, log_lam: np.ndarray):
@@ -23,8 +24,9 @@ def posterior(Kt: np.ndarray, mubar: np.ndarray, log_lam: np.ndarray):
     for q in range(Q):
         s = np.exp(0.5 * log_lam[:, q])
         B = np.eye(T) + s[:, None] * Kt * s[None, :]
-        Lb = np.linalg.cholesky(B)
-        Binv = scipy.linalg.cho_solve((Lb, True), np.eye(T))
+        Lb = kernels.chol_strict(B)
+        Lb_inv = kernels.tri_inverse(Lb)
+        Binv = Lb_inv.T @ Lb_inv  # B = I + s K s has eigenvalues >= 1: the explicit inverse is safe
         Sq = Kt - (Kt * s[None, :]) @ Binv @ (s[:, None] * Kt)
         Sdiag[:, q] = np.diag(Sq)
         parts.append((s, B, Binv, Sq, Lb))

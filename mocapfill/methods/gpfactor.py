@@ -161,7 +161,7 @@ class TimeGPPrior:
 # ---------------------------------------------------------------- the model
 
 def whiten(stats, strict: bool = True):
-    """K_MM = L L^T and the whitened statistics C = L^-1 Psi2 L^-T, Psi1 L^-T.
+    """K_MM = L L^T and the whitened statistics C = L^-1 Psi2 L^-T, Psi1 L^-T, with L^-1.
 
     Everything the inducing outputs touch is computed in this basis. In it K_MM + eta Psi2 =
     L (I + eta C) L^T, and I + eta C has eigenvalues in [1, 1 + eta psi0]: well conditioned for
@@ -172,13 +172,10 @@ def whiten(stats, strict: bool = True):
     (7e6 'nats' better) undid whole rounds. Not strict, K_MM gets jitter if it needs it (only a
     start can: an accepted step passed the strict Cholesky of collapsed_objective)."""
     psi0, psi1, psi2, Kmm = stats[:4]
-    L = np.linalg.cholesky(Kmm) if strict else kernels.chol(Kmm)
-    C = _tri(L, _tri(L, psi2).T)
-    return L, 0.5 * (C + C.T), _tri(L, psi1.T).T
-
-
-def _tri(L, B, trans=0):
-    return scipy.linalg.solve_triangular(L, B, lower=True, trans=trans, check_finite=False)
+    L = kernels.chol_strict(Kmm) if strict else kernels.chol(Kmm)
+    L_inv = kernels.tri_inverse(L)
+    C = L_inv @ psi2 @ L_inv.T
+    return L_inv, 0.5 * (C + C.T), psi1 @ L_inv.T
 
 
 def collapsed_objective(prior, theta, eta: float, F: np.ndarray, want_grad: bool = True):
@@ -194,30 +191,26 @@ def collapsed_objective(prior, theta, eta: float, F: np.ndarray, want_grad: bool
     D = F.shape[1]
     stats = prior.statistics(theta)
     psi0, psi1, psi2, Kmm, kl, cache = stats
-    L, C, _ = whiten(stats)
-    M = len(Kmm)
+    L_inv, C, psi1w = whiten(stats)
     trace_C = np.trace(C)
     if not trace_C <= psi0 * (1 + 1e-8) + 1e-12:
         raise np.linalg.LinAlgError("tr(K^-1 Psi2) > psi0: K_MM too ill-conditioned here")
-    Lb = np.linalg.cholesky(np.eye(M) + eta * C)
-    P = psi1.T @ F
-    Pw = _tri(L, P)
-    R = _tri(Lb, Pw)
+    Lb = kernels.chol_strict(np.eye(len(C)) + eta * C)
+    Lb_inv = kernels.tri_inverse(Lb)
+    Pw = psi1w.T @ F                   # L^-1 P
+    R = Lb_inv @ Pw
     value = D * (-np.log(np.diag(Lb)).sum() - 0.5 * eta * psi0 + 0.5 * eta * trace_C) + 0.5 * eta ** 2 * np.sum(R * R) - kl
     if not want_grad:
         return value, None
     # with B^-1 C = C B^-1 (they commute): K^-1 - A = eta L^-T C B^-1 L^-1 and
     # K^-1 - A - eta K^-1 Psi2 K^-1 = -eta^2 L^-T C B^-1 C L^-1, free of cancellation
-    BiC = scipy.linalg.cho_solve((Lb, True), C, check_finite=False)
+    B_inv = Lb_inv.T @ Lb_inv
+    BiC = B_inv @ C
     BiC = 0.5 * (BiC + BiC.T)
-    AP = _tri(L, scipy.linalg.cho_solve((Lb, True), Pw, check_finite=False), trans=1)
+    AP = L_inv.T @ (Lb_inv.T @ R)      # A P
     APPA = AP @ AP.T
-
-    def unwhiten(X):  # L^-T X L^-1 for symmetric X
-        return _tri(L, _tri(L, X, trans=1).T, trans=1)
-
-    GK = unwhiten(-0.5 * D * eta ** 2 * (C @ BiC)) - 0.5 * eta ** 2 * APPA
-    G2 = unwhiten(0.5 * D * eta ** 2 * BiC) - 0.5 * eta ** 3 * APPA
+    GK = L_inv.T @ (-0.5 * D * eta ** 2 * (C @ BiC)) @ L_inv - 0.5 * eta ** 2 * APPA
+    G2 = L_inv.T @ (0.5 * D * eta ** 2 * BiC) @ L_inv - 0.5 * eta ** 3 * APPA
     G1 = eta ** 2 * F @ AP.T
     g0 = -0.5 * D * eta
     return value, prior.gradient(theta, cache, g0, G1, G2, GK)
@@ -400,9 +393,10 @@ class GPFactorModel(Method):
         mphi = np.empty_like(by_factor)
         eye = np.eye(s.M)
         for j in range(s.K):
-            L, C, psi1w = s.white[j]
+            L_inv, C, psi1w = s.white[j]
             Lb = kernels.chol(eye + s.eta[j] * C)
-            s.u_cov[j] = scipy.linalg.cho_solve((Lb, True), eye, check_finite=False)
+            Lb_inv = kernels.tri_inverse(Lb)
+            s.u_cov[j] = Lb_inv.T @ Lb_inv
             s.u_logdet[j] = 2 * np.log(np.diag(Lb)).sum()
             s.u_mean[j] = s.eta[j] * s.u_cov[j] @ (psi1w.T @ by_factor[j])  # [M, D]
             mphi[j] = psi1w @ s.u_mean[j]     # eq. 6.32
@@ -416,7 +410,7 @@ class GPFactorModel(Method):
         phiphi = np.empty(s.K)
         for j in range(s.K):
             psi0 = s.stats[j][0]
-            L, C, _ = s.white[j]
+            C = s.white[j][1]
             # tr<S_j> = psi0 - tr(K^-1 Psi2) >= 0 (eq. 6.35); round-off can push it below.
             # Whitened: tr(K^-1 Psi2 K^-1 Sigma_u) = tr(C B^-1), mu_u^T K^-1 Psi2 K^-1 mu_u -> u^T C u
             trace_S = max(psi0 - np.trace(C), 0.0)
