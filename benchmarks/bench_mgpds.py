@@ -96,17 +96,30 @@ def real_fit(data_dir: str, K: int, D: int):
     seed = benchmark.cell_seed(0, 0, 0)
     removed = [benchmark.damage(r, mask, np.random.default_rng([seed, 0, j])) for j, r in enumerate(recordings)]
     damaged = [np.where(m, np.nan, r.values) for r, m in zip(recordings, removed)]
+    model = get("mgpds")(n_factors=K)
+    rounds = []  # seconds of each hyper-parameter round
+    hyper_round = model._hyper_round
+
+    def timed_round(s):
+        started = time.perf_counter()
+        value = hyper_round(s)
+        rounds.append(time.perf_counter() - started)
+        return value
+
+    model._hyper_round = timed_round
     started = time.perf_counter()
-    filled = pipeline.complete(recordings, damaged, get("mgpds")(n_factors=K), np.random.default_rng([seed, 1]),
-                               options.processing)
+    filled = pipeline.complete(recordings, damaged, model, np.random.default_rng([seed, 1]), options.processing)
     seconds = time.perf_counter() - started
     N, T, D = filled.completion.mean.shape
-    info = filled.completion.info
+    info, trace = filled.completion.info, filled.completion.trace
     flat = np.concatenate([(f - r.values)[m] for f, r, m in zip(filled.values, recordings, removed)])
     rmse = float(np.sqrt(np.mean(flat ** 2))) / filled.sequences.scale
     print(f"real recordings (HDM05, N={N} T={T} D={D}, 60% missing by Algorithm 1): whole fit, default settings: "
           f"{seconds:.1f} s, {info['iterations']} iterations, converged {info['converged']}, "
           f"normalised RMSE {rmse:.3f}")
+    print(f"  {len(rounds)} hyper-parameter rounds: {sum(rounds):.1f} s (median {np.median(rounds):.2f} s), "
+          f"{info['hyper_rounds_undone']} undone; the bound's last relative change "
+          f"{abs(trace[-1] - trace[-2]) / abs(trace[-2]):.1e} (tolerance {model.tol:.0e})")
 
 
 def main():

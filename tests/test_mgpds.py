@@ -53,8 +53,8 @@ def fd4(f, x, h):
 def test_collapsed_objective_gradient_where_the_direct_form_fails(prior_class, eta):
     """At the thesis's size (T = 70, M = 20) and the factor precisions real recordings reach
     (eta 1e3..2e4 on HDM05), K_MM and K_MM + eta Psi2 are ill-conditioned. The direct form of
-    eq. 6.44 had gradients wrong by a factor of 1e2..1e5 here (GPDS) and 3e-4 (Multi-GP); the
-    whitened form must still agree with finite differences."""
+    eq. 6.44 fails here with relative errors of 6e3 and 5e5 (GPDS) and 3e-4 (Multi-GP at eta
+    1e4); the whitened form must still agree with finite differences."""
     rng = np.random.default_rng(0)
     T, D, M = 70, 30, 20
     t = np.linspace(0, 1, T)

@@ -26,7 +26,6 @@ Choices where the text is silent or garbled (each noted where it is used):
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
 import scipy.optimize
 import scipy.sparse
 from scipy.special import digamma, gammaln
@@ -161,7 +160,7 @@ class TimeGPPrior:
 # ---------------------------------------------------------------- the model
 
 def whiten(stats, strict: bool = True):
-    """K_MM = L L^T and the whitened statistics C = L^-1 Psi2 L^-T, Psi1 L^-T, with L^-1.
+    """(L^-1, C = L^-1 Psi2 L^-T, Psi1 L^-T) where K_MM = L L^T: the whitened statistics.
 
     Everything the inducing outputs touch is computed in this basis. In it K_MM + eta Psi2 =
     L (I + eta C) L^T, and I + eta C has eigenvalues in [1, 1 + eta psi0]: well conditioned for
