@@ -98,6 +98,11 @@ def run_cell(recordings: list[Recording], method_name: str, params: dict, ratio:
            "rmse_units": rmse_units, "seconds": round(seconds, 4),
            "removed_fraction": float(sum(int(m.sum()) for m in removed) / max(observed, 1)),
            "unfilled": float(np.isnan(flat).mean()) if flat.size else 0.0}
+    info = filled.completion.info  # iterative methods say whether they stopped at their cap
+    if "iterations" in info:
+        row["iterations"] = int(info["iterations"])
+    if "converged" in info:
+        row["converged"] = bool(info["converged"])
     if options.classes:
         names = sorted(set(options.classes))
         members = {c: [j for j, k in enumerate(options.classes) if k == c] for c in names}

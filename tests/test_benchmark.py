@@ -158,3 +158,18 @@ def test_a_class_alone_gets_the_fills_of_the_joint_fit_for_per_sequence_methods(
     alone = pipeline.complete(recs[:1], damaged[:1], methods.get(name)(), np.random.default_rng(0), processing)
     gaps = np.isnan(damaged[0])
     np.testing.assert_allclose(alone.values[0][gaps], joint.values[0][gaps], rtol=1e-9, atol=1e-6)
+
+
+def test_a_cell_records_whether_an_iterative_fit_converged():
+    """Cells of iterative methods carry their iteration count and convergence (the GP factor
+    models stop at their cap on real recordings); a method without iterations has neither."""
+    from mocapfill import formats
+    recs = [formats.read(fixture("hdm_mm_200.c3d"))]
+    options = benchmark.BenchmarkOptions(methods=("vbmc", "interp"), ratios=(0.5,), repetitions=1,
+                                         processing=benchmark.pipeline.Processing(segment_seconds=0.25))
+    capped = benchmark.run_cell(recs, "vbmc", {"max_iter": 3, "n_factors": 4}, 0.5, 1, options)
+    assert capped["iterations"] == 3 and capped["converged"] is False
+    free = benchmark.run_cell(recs, "vbmc", {"max_iter": 500, "n_factors": 4, "tol": 1e-2}, 0.5, 1, options)
+    assert free["iterations"] < 500 and free["converged"] is True
+    plain = benchmark.run_cell(recs, "interp", {}, 0.5, 1, options)
+    assert "iterations" not in plain and "converged" not in plain
