@@ -170,11 +170,19 @@ def whiten(stats, strict: bool = True):
     wrong by orders of magnitude, so L-BFGS line searches failed and one factor's garbage step
     (7e6 'nats' better) undid whole rounds. Not strict, K_MM gets jitter if it needs it (only a
     start can: an accepted step passed the strict Cholesky of collapsed_objective)."""
-    psi0, psi1, psi2, Kmm = stats[:4]
+    _, psi1, psi2, Kmm = stats[:4]
     L = kernels.chol_strict(Kmm) if strict else kernels.chol(Kmm)
     L_inv = kernels.tri_inverse(L)
     C = L_inv @ psi2 @ L_inv.T
     return L_inv, 0.5 * (C + C.T), psi1 @ L_inv.T
+
+
+def _whitened_precision(C, eta: float, strict: bool = True):
+    """The Cholesky factor of B = I + eta C (L^-1 (K_MM + eta Psi2) L^-T, eigenvalues >= 1) and
+    its inverse: eq. 6.44 and q(u) (eq. 6.30, Sigma_u = L B^-1 L^T) both start from it."""
+    B = np.eye(len(C)) + eta * C
+    Lb = kernels.chol_strict(B) if strict else kernels.chol(B)
+    return Lb, kernels.tri_inverse(Lb)
 
 
 def collapsed_objective(prior, theta, eta: float, F: np.ndarray, want_grad: bool = True):
@@ -189,13 +197,12 @@ def collapsed_objective(prior, theta, eta: float, F: np.ndarray, want_grad: bool
     line search steps back instead of reading round-off as a better bound."""
     D = F.shape[1]
     stats = prior.statistics(theta)
-    psi0, psi1, psi2, Kmm, kl, cache = stats
+    psi0, kl, cache = stats[0], stats[4], stats[5]
     L_inv, C, psi1w = whiten(stats)
     trace_C = np.trace(C)
     if not trace_C <= psi0 * (1 + 1e-8) + 1e-12:
         raise np.linalg.LinAlgError("tr(K^-1 Psi2) > psi0: K_MM too ill-conditioned here")
-    Lb = kernels.chol_strict(np.eye(len(C)) + eta * C)
-    Lb_inv = kernels.tri_inverse(Lb)
+    Lb, Lb_inv = _whitened_precision(C, eta)
     Pw = psi1w.T @ F                   # L^-1 P
     R = Lb_inv @ Pw
     value = D * (-np.log(np.diag(Lb)).sum() - 0.5 * eta * psi0 + 0.5 * eta * trace_C) + 0.5 * eta ** 2 * np.sum(R * R) - kl
@@ -390,11 +397,9 @@ class GPFactorModel(Method):
         ln|B| (s.u_logdet) and <phi> = (Psi1 L^-T) L^-1 mu_u."""
         by_factor = np.ascontiguousarray(s.mf.reshape(s.T, s.D, s.K).transpose(2, 0, 1))  # [Nh, T, D]
         mphi = np.empty_like(by_factor)
-        eye = np.eye(s.M)
         for j in range(s.K):
-            L_inv, C, psi1w = s.white[j]
-            Lb = kernels.chol(eye + s.eta[j] * C)
-            Lb_inv = kernels.tri_inverse(Lb)
+            _, C, psi1w = s.white[j]
+            Lb, Lb_inv = _whitened_precision(C, s.eta[j], strict=False)
             s.u_cov[j] = Lb_inv.T @ Lb_inv
             s.u_logdet[j] = 2 * np.log(np.diag(Lb)).sum()
             s.u_mean[j] = s.eta[j] * s.u_cov[j] @ (psi1w.T @ by_factor[j])  # [M, D]
