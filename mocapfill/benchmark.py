@@ -44,6 +44,7 @@ from .report import KNN
 
 log = logging.getLogger(__name__)
 COLUMNS = ["method", "ratio", "repetition", "seed", "rmse", "rmse_units", "seconds", "removed_fraction", "unfilled"]
+ITERATION_COLUMNS = ["iterations", "converged"]  # iterative methods only (empty for the others)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -293,7 +294,7 @@ def run(paths: list[str], out_dir, options: BenchmarkOptions, progress=None):
     import pandas as pd
     from . import report
 
-    table = pd.DataFrame(rows, columns=COLUMNS)
+    table = pd.DataFrame(rows, columns=COLUMNS + ITERATION_COLUMNS)
     write_text(out_dir / "results.csv", table.to_csv(index=False, float_format="%.17g"))
     summary = report.summarise(table, list(options.methods), list(options.ratios))
     if options.classes:

@@ -17,7 +17,7 @@ KNN = 3  # the k of the downstream k-NN check (Appendix A.2.1)
 def summarise(table: pd.DataFrame, method_order: list[str], ratios: list[float]) -> dict:
     """Mean, std per method and ratio, and the best method per ratio where a paired Student's
     t-test (the repetitions share masks and seeds) separates it from every other at 5 %."""
-    out = {"methods": method_order, "ratios": ratios, "cells": {}, "best": {}}
+    out = {"methods": method_order, "ratios": ratios, "cells": {}, "best": {}, "paired": {}}
     for metric in ("rmse", "rmse_units", "seconds", "unfilled"):
         cells = {}
         for m in method_order:
@@ -55,6 +55,39 @@ def summarise(table: pd.DataFrame, method_order: list[str], ratios: list[float])
             pvalues[m] = p
             significant &= p < ALPHA
         out["best"][str(r)] = {"method": best, "significant": bool(significant), "p_values": pvalues}
+        out["paired"][str(r)] = _paired_with(sub, best, b, pvalues)
+    out["iterations"] = _iterations(table, method_order, ratios)
+    return out
+
+
+def _paired_with(sub: pd.DataFrame, best: str, b: np.ndarray, pvalues: dict) -> dict:
+    """Per method compared with the column's best: mean and std of its RMSE minus the best's over
+    the shared repetitions, and in how many of them it was the worse of the two."""
+    out = {}
+    for m, p in pvalues.items():
+        diff = sub[sub.method == m].sort_values("repetition").rmse.to_numpy(float) - b
+        out[m] = {"diff_mean": float(np.mean(diff)), "diff_std": float(np.std(diff, ddof=1)) if diff.size > 1 else 0.0,
+                  "worse": int((diff > 0).sum()), "n": int(diff.size), "p": p}
+    return out
+
+
+def _iterations(table: pd.DataFrame, method_order: list[str], ratios: list[float]) -> dict:
+    """Per iterative method and ratio: median and largest iteration count, and how many fits met
+    their convergence test rather than stopping at the cap."""
+    if "iterations" not in table:
+        return {}
+    out = {}
+    for m in method_order:
+        for r in ratios:
+            rows = table[(table.method == m) & (table.ratio == r)]
+            its = rows["iterations"].to_numpy(float)
+            known = np.isfinite(its)
+            if not known.any():
+                continue
+            converged = rows["converged"].to_numpy(object)[known]
+            out.setdefault(m, {})[str(r)] = {"median": float(np.median(its[known])), "max": int(its[known].max()),
+                                             "converged": int(sum(c is True or c == 1.0 for c in converged)),
+                                             "n": int(known.sum())}
     return out
 
 
@@ -85,8 +118,7 @@ def summarise_classes(rows: list[dict], method_order: list[str], ratios: list[fl
 
 def _table(summary: dict, metric: str, digits: int, bold: bool) -> list[str]:
     ratios = summary["ratios"]
-    lines = ["| method | " + " | ".join(f"{100 * r:.0f}%" for r in ratios) + " |",
-             "|---|" + "---:|" * len(ratios)]
+    lines = _ratio_header(ratios)
     for m in summary["methods"]:
         cells = []
         for r in ratios:
@@ -105,6 +137,53 @@ def _table(summary: dict, metric: str, digits: int, bold: bool) -> list[str]:
     return lines
 
 
+def _ratio_header(ratios) -> list[str]:
+    return ["| method | " + " | ".join(f"{100 * r:.0f}%" for r in ratios) + " |", "|---|" + "---:|" * len(ratios)]
+
+
+def _section(title: str, note: str, ratios) -> list[str]:
+    return ["", f"## {title}", "", note, ""] + _ratio_header(ratios)
+
+
+def _paired_table(summary: dict) -> list[str]:
+    paired = summary.get("paired")
+    if not paired or not any(paired.values()):
+        return []
+    ratios = summary["ratios"]
+    lines = _section("Paired differences from each column's best",
+                     "RMSE of the method minus the best's, mean(std) over the repetitions they share; in "
+                     "brackets the repetitions where the method was the worse of the two, and the paired "
+                     "t-test's p.", ratios)
+    for m in summary["methods"]:
+        cells = []
+        for r in ratios:
+            best = summary["best"][str(r)]["method"]
+            c = paired.get(str(r), {}).get(m)
+            if m == best:
+                cells.append("best")
+            elif c is None:
+                cells.append("n/a")
+            else:
+                cells.append(f"{c['diff_mean']:+.3f}({c['diff_std']:.3f}) [{c['worse']}/{c['n']}, p {c['p']:.2g}]")
+        lines.append(f"| {m} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _iterations_table(summary: dict) -> list[str]:
+    its = summary.get("iterations")
+    if not its:
+        return []
+    ratios = summary["ratios"]
+    lines = _section("Iterations per fit", "Median (largest) iteration count; in brackets the fits that met "
+                     "their convergence test rather than stopping at the iteration cap.", ratios)
+    for m in summary["methods"]:
+        if m in its:
+            lines.append(f"| {m} | " + " | ".join(
+                f"{c['median']:.0f} ({c['max']}) [{c['converged']}/{c['n']} converged]" if (c := its[m].get(str(r)))
+                else "n/a" for r in ratios) + " |")
+    return lines
+
+
 def render_summary(summary: dict) -> str:
     o = summary.get("options", {})
     lines = ["# mocapfill benchmark", "",
@@ -118,7 +197,9 @@ def render_summary(summary: dict) -> str:
              "it does not compete for bold.", ""]
     lines += _table(summary, "rmse", 3, True)
     lines += ["", "## RMSE in data units", ""] + _table(summary, "rmse_units", 1, False)
+    lines += _paired_table(summary)
     lines += ["", "## Wall time per fit (s)", ""] + _table(summary, "seconds", 2, False)
+    lines += _iterations_table(summary)
     classes = summary.get("classes")
     if classes:
         ratios = summary["ratios"]
@@ -142,11 +223,9 @@ def render_summary(summary: dict) -> str:
                                 f"{cells[str(r)]['mean']:.3f}({cells[str(r)]['std']:.3f})"
                                 if np.isfinite(cells[str(r)]["mean"]) else "n/a (unfilled)" for r in ratios) + " |")
         if classes["knn"]:
-            lines += ["", f"## Excess {KNN}-NN misclassification of the reconstructed sequences", "",
-                      "Leave-one-out against the complete sequences, minus the error on the complete "
-                      "sequences themselves (Appendix A.2.1).", "",
-                      "| method | " + " | ".join(f"{100 * r:.0f}%" for r in ratios) + " |",
-                      "|---|" + "---:|" * len(ratios)]
+            lines += _section(f"Excess {KNN}-NN misclassification of the reconstructed sequences",
+                              "Leave-one-out against the complete sequences, minus the error on the complete "
+                              "sequences themselves (Appendix A.2.1).", ratios)
             for m, cells in classes["knn"].items():
                 lines.append(f"| {m} | " + " | ".join(
                     f"{100 * cells[str(r)]['mean']:.1f}%" if np.isfinite(cells[str(r)]["mean"]) else "n/a"

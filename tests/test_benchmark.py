@@ -60,6 +60,31 @@ def test_paired_t_test_bolds_only_a_separated_best():
     assert not s["best"]["0.5"]["significant"] or s["best"]["0.5"]["p_values"]["c"] < 0.05
 
 
+def test_summary_reports_paired_differences_and_iterations():
+    """The claims are orderings: summary.md gives each method's paired difference from the best
+    (mean, std, repetitions lost, p) and, for iterative methods, iterations and convergence."""
+    rng = np.random.default_rng(2)
+    rows = []
+    for k in range(8):
+        base = rng.normal(1.0, 0.2)
+        worse_by = 0.05 if k < 6 else -0.01  # b loses 6 of 8
+        rows += [{"method": "a", "ratio": 0.5, "repetition": k, "rmse": base, "unfilled": 0.0},
+                 {"method": "b", "ratio": 0.5, "repetition": k, "rmse": base + worse_by, "unfilled": 0.0,
+                  "iterations": 300 if k % 2 else 120, "converged": k % 2 == 0}]
+    table = pd.DataFrame(rows, columns=benchmark.COLUMNS + benchmark.ITERATION_COLUMNS).assign(
+        rmse_units=lambda t: t.rmse, seconds=1.0)
+    s = report.summarise(table, ["a", "b"], [0.5])
+    pair = s["paired"]["0.5"]["b"]
+    assert s["best"]["0.5"]["method"] == "a"
+    assert pair["worse"] == 6 and pair["n"] == 8
+    assert pair["diff_mean"] == pytest.approx((6 * 0.05 - 2 * 0.01) / 8)
+    assert pair["p"] == s["best"]["0.5"]["p_values"]["b"]
+    assert s["iterations"] == {"b": {"0.5": {"median": 210.0, "max": 300, "converged": 4, "n": 8}}}
+    text = report.render_summary(s)
+    assert "| b | +0.035(" in text and "[6/8, p " in text
+    assert "| b | 210 (300) [4/8 converged] |" in text and "| a | 210" not in text
+
+
 def test_stl_mtl_sharing_and_classify_outputs(tmp_path):
     args = ["benchmark", fixture("hdm_mm_200.c3d"), fixture("cmu_85_02_200.c3d"), "--common-markers",
             "--methods", "interp,svt", "--ratios", "0.5", "--repetitions", "2", "--segment-seconds", "0.25",
