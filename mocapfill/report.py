@@ -84,9 +84,10 @@ def _iterations(table: pd.DataFrame, method_order: list[str], ratios: list[float
             known = np.isfinite(its)
             if not known.any():
                 continue
-            converged = rows["converged"].to_numpy(object)[known]
+            # cells stored before a method reported convergence have iterations only
+            flags = [c for c in rows["converged"].to_numpy(object)[known] if isinstance(c, (bool, np.bool_))]
             out.setdefault(m, {})[str(r)] = {"median": float(np.median(its[known])), "max": int(its[known].max()),
-                                             "converged": int(sum(c is True or c == 1.0 for c in converged)),
+                                             "converged": int(sum(flags)), "checked": len(flags),
                                              "n": int(known.sum())}
     return out
 
@@ -175,13 +176,20 @@ def _iterations_table(summary: dict) -> list[str]:
         return []
     ratios = summary["ratios"]
     lines = _section("Iterations per fit", "Median (largest) iteration count; in brackets the fits that met "
-                     "their convergence test rather than stopping at the iteration cap.", ratios)
+                     "their convergence test rather than stopping at the iteration cap (of those "
+                     "whose cells record it).", ratios)
     for m in summary["methods"]:
         if m in its:
             lines.append(f"| {m} | " + " | ".join(
-                f"{c['median']:.0f} ({c['max']}) [{c['converged']}/{c['n']} converged]" if (c := its[m].get(str(r)))
-                else "n/a" for r in ratios) + " |")
+                _iterations_cell(c) if (c := its[m].get(str(r))) else "n/a" for r in ratios) + " |")
     return lines
+
+
+def _iterations_cell(c: dict) -> str:
+    text = f"{c['median']:.0f} ({c['max']})"
+    if c.get("checked"):
+        text += f" [{c['converged']}/{c['checked']} converged]"
+    return text
 
 
 def render_summary(summary: dict) -> str:

@@ -79,7 +79,7 @@ def test_summary_reports_paired_differences_and_iterations():
     assert pair["worse"] == 6 and pair["n"] == 8
     assert pair["diff_mean"] == pytest.approx((6 * 0.05 - 2 * 0.01) / 8)
     assert pair["p"] == s["best"]["0.5"]["p_values"]["b"]
-    assert s["iterations"] == {"b": {"0.5": {"median": 210.0, "max": 300, "converged": 4, "n": 8}}}
+    assert s["iterations"] == {"b": {"0.5": {"median": 210.0, "max": 300, "converged": 4, "checked": 8, "n": 8}}}
     text = report.render_summary(s)
     assert "| b | +0.035(" in text and "[6/8, p " in text
     assert "| b | 210 (300) [4/8 converged] |" in text and "| a | 210" not in text
@@ -198,3 +198,16 @@ def test_a_cell_records_whether_an_iterative_fit_converged():
     assert free["iterations"] < 500 and free["converged"] is True
     plain = benchmark.run_cell(recs, "interp", {}, 0.5, 1, options)
     assert "iterations" not in plain and "converged" not in plain
+
+
+@pytest.mark.parametrize("name,loose", [("svt", {"tol": 1e-3}), ("fpc", {})])
+def test_the_gradient_baselines_say_whether_they_converged(name, loose):
+    """On an exactly rank-2 matrix, half observed: stopped at a cap of 2 iterations, not
+    converged; given 1000, SVT meets its residual test and FPC ends its continuation first."""
+    rng = np.random.default_rng(0)
+    Y = (rng.normal(size=(30, 2)) @ rng.normal(size=(2, 200))).reshape(30, 20, 10)
+    Y[rng.random(Y.shape) < 0.5] = np.nan
+    capped = methods.get(name)(max_iter=2).fit(Y, np.random.default_rng(0))
+    assert capped.info["iterations"] == 2 and capped.info["converged"] is False
+    free = methods.get(name)(max_iter=1000, **loose).fit(Y, np.random.default_rng(0))
+    assert free.info["iterations"] < 1000 and free.info["converged"] is True

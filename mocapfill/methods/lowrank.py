@@ -74,16 +74,19 @@ class SVT(Method):
         Z = k0 * delta * PM
         X = np.zeros_like(PM)
         trace = []
+        converged = False
         for _ in range(self.max_iter):
             X, kept = shrink(Z, tau, self.rank)
             residual = np.where(omega, PM - X, 0.0)
             rel = np.linalg.norm(residual) / max(norm_pm, 1e-300)
             trace.append(float(rel))
             if rel < self.tol:
+                converged = True
                 break
             Z += delta * residual
         return Completion(mean=X.reshape(Y.shape), trace=trace,
-                          info={"iterations": len(trace), "rank": kept, "objective": "relative residual on observed",
+                          info={"iterations": len(trace), "converged": converged, "rank": kept,
+                                "objective": "relative residual on observed",
                                 "loadings": loadings(X, max(kept, 1))})
 
 
@@ -113,7 +116,9 @@ class FPC(Method):
         X = np.zeros_like(PM)
         trace = []
         iterations = 0
+        converged = False  # the last continuation stage (mu = mu_bar) met xtol before the cap
         while iterations < self.max_iter:
+            settled = False
             for _ in range(self.max_iter - iterations):
                 gradient = np.where(omega, X - PM, 0.0)
                 X_new, kept = shrink(X - self.step * gradient, self.step * mu, self.rank)
@@ -123,10 +128,13 @@ class FPC(Method):
                 # trace: the data term 1/2 ||P(X - M)||^2 (mu falls along the continuation)
                 trace.append(float(0.5 * np.sum(np.where(omega, X - PM, 0.0) ** 2)))
                 if change < self.xtol:
+                    settled = True
                     break
             if mu <= mu_bar:
+                converged = settled
                 break
             mu = max(self.eta * mu, mu_bar)
         return Completion(mean=X.reshape(Y.shape), trace=trace,
-                          info={"iterations": iterations, "rank": kept, "objective": "half squared residual on observed",
+                          info={"iterations": iterations, "converged": converged, "rank": kept,
+                                "objective": "half squared residual on observed",
                                 "loadings": loadings(X, max(kept, 1))})
