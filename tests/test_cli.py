@@ -206,8 +206,10 @@ def test_benchmark_outputs_and_jobs_give_the_same_results(tmp_path):
     import pandas as pd
     a = pd.read_csv(tmp_path / "b1" / "results.csv")
     b = pd.read_csv(tmp_path / "b2" / "results.csv")
-    assert list(a.columns) == ["method", "ratio", "repetition", "seed", "rmse", "rmse_units", "seconds", "removed_fraction", "unfilled"]
+    assert list(a.columns) == ["method", "ratio", "repetition", "seed", "rmse", "rmse_units", "seconds", "removed_fraction",
+                               "unfilled", "iterations", "converged"]
     assert len(a) == 2 * 2 * 2
+    assert (a[a.method == "fpc"].iterations > 0).all() and a[a.method == "interp"].iterations.isna().all()
     pd.testing.assert_frame_equal(a.drop(columns="seconds"), b.drop(columns="seconds"), check_exact=True)
     for name in ("summary.md", "summary.json", "rmse_vs_ratio.png"):
         assert (tmp_path / "b1" / name).stat().st_size > 0
