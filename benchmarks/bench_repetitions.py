@@ -30,7 +30,7 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from mocapfill import masking, methods
+from mocapfill import masking, methods, sequences
 
 N, T, MARKERS, LATENT = 35, 70, 20, 4
 METHODS = ("interp", "mgpds", "multigp")
@@ -61,16 +61,15 @@ def run(setting: str, seed: int) -> dict:
     truth = draw(setting, rng)
     groups = [np.arange(3 * k, 3 * k + 3) for k in range(MARKERS)]
     removed = np.stack([masking.removal_mask(y, groups, 0.6, rng) for y in truth])
-    damaged = np.where(removed, np.nan, truth)
-    mean = np.nanmean(damaged, axis=(0, 1))
-    scale = float(np.sqrt(np.nanmean((damaged - mean) ** 2)))
+    # each sequence one recording, normalised as the pipeline does (thesis 6.3.1.3)
+    damaged = sequences.build(list(np.where(removed, np.nan, truth)))
     out = {}
     for name in METHODS:
         started = time.perf_counter()
         with threadpool_limits(limits=1):
-            fill = methods.get(name)().fit((damaged - mean) / scale, np.random.default_rng(seed)).mean
-        error = (fill * scale + mean - truth)[removed]
-        out[name] = (float(np.sqrt(np.mean(error ** 2))) / scale, time.perf_counter() - started)
+            fill = methods.get(name)().fit(damaged.Y, np.random.default_rng(seed)).mean
+        error = (damaged.denormalise(fill) - truth)[removed]
+        out[name] = (float(np.sqrt(np.mean(error ** 2))) / damaged.scale, time.perf_counter() - started)
     return out
 
 
