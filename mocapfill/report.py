@@ -15,8 +15,9 @@ KNN = 3  # the k of the downstream k-NN check (Appendix A.2.1)
 
 
 def summarise(table: pd.DataFrame, method_order: list[str], ratios: list[float]) -> dict:
-    """Mean, std per method and ratio, and the best method per ratio where a paired Student's
-    t-test (the repetitions share masks and seeds) separates it from every other at 5 %."""
+    """Mean, std per method and ratio; the best method per ratio where a paired Student's
+    t-test (the repetitions share masks and seeds) separates it from every other at 5 %, with
+    every other method's paired difference from it; iteration counts of iterative methods."""
     out = {"methods": method_order, "ratios": ratios, "cells": {}, "best": {}, "paired": {}}
     for metric in ("rmse", "rmse_units", "seconds", "unfilled"):
         cells = {}
@@ -39,7 +40,7 @@ def summarise(table: pd.DataFrame, method_order: list[str], ratios: list[float])
             continue
         best = min(means, key=means.get)
         significant = len(method_order) > 1
-        pvalues = {}
+        pvalues, paired = {}, {}
         b = sub[sub.method == best].sort_values("repetition").rmse.to_numpy(float)
         for m in method_order:
             if m == best or m not in means:  # a method with no RMSE here cannot be compared
@@ -54,20 +55,13 @@ def summarise(table: pd.DataFrame, method_order: list[str], ratios: list[float])
                 p = float(stats.ttest_rel(b, o).pvalue)
             pvalues[m] = p
             significant &= p < ALPHA
+            # the method against the best over the shared repetitions: how much and how often worse
+            paired[m] = {"diff_mean": float(np.mean(diff)),
+                         "diff_std": float(np.std(diff, ddof=1)) if diff.size > 1 else 0.0,
+                         "worse": int((diff > 0).sum()), "n": int(diff.size), "p": p}
         out["best"][str(r)] = {"method": best, "significant": bool(significant), "p_values": pvalues}
-        out["paired"][str(r)] = _paired_with(sub, best, b, pvalues)
+        out["paired"][str(r)] = paired
     out["iterations"] = _iterations(table, method_order, ratios)
-    return out
-
-
-def _paired_with(sub: pd.DataFrame, best: str, b: np.ndarray, pvalues: dict) -> dict:
-    """Per method compared with the column's best: mean and std of its RMSE minus the best's over
-    the shared repetitions, and in how many of them it was the worse of the two."""
-    out = {}
-    for m, p in pvalues.items():
-        diff = sub[sub.method == m].sort_values("repetition").rmse.to_numpy(float) - b
-        out[m] = {"diff_mean": float(np.mean(diff)), "diff_std": float(np.std(diff, ddof=1)) if diff.size > 1 else 0.0,
-                  "worse": int((diff > 0).sum()), "n": int(diff.size), "p": p}
     return out
 
 
