@@ -37,7 +37,7 @@ import numpy as np
 
 from . import formats, methods, parallel, pipeline
 from .damage import MaskOptions, damage
-from .errors import InputError, MocapfillError, UsageError
+from .errors import InputError, InternalError, MocapfillError, UsageError
 from .outputs import remove_stale_parts, write_json, write_text
 from .recording import Recording
 from .report import KNN
@@ -286,7 +286,7 @@ def run(paths: list[str], out_dir, options: BenchmarkOptions, progress=None):
     started = time.time()
     fresh = parallel.map_tasks(_task, tasks, options.jobs, progress, shared=recordings, scheduler=options.scheduler)
     for outcome in fresh:
-        if isinstance(outcome, MocapfillError):
+        if isinstance(outcome, (MocapfillError, InternalError)):
             raise outcome
     outcomes += fresh
     rows = sorted(outcomes, key=lambda r: (options.ratios.index(r["ratio"]), r["repetition"],

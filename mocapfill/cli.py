@@ -10,11 +10,12 @@ import logging
 import os
 import sys
 import time
+import warnings
 
 import click
 
 from . import __version__
-from .errors import MocapfillError, UsageError
+from .errors import InternalError, MocapfillError, UsageError
 
 EXIT_PARTIAL, EXIT_INPUT = 1, 2
 
@@ -71,6 +72,8 @@ class Group(click.Group):
             return super().invoke(ctx)
         except MocapfillError as exc:
             _fail(str(exc))
+        except InternalError as exc:
+            _fail(f"{exc}; rerun with MOCAPFILL_DEBUG=1 for the traceback", EXIT_PARTIAL)
         except KeyboardInterrupt:
             _fail("interrupted", 130)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
@@ -88,9 +91,23 @@ class Group(click.Group):
 def main(verbose):
     """Find and fill the gaps in motion-capture recordings (C3D, CSV, BVH, HDF5)."""
     logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    # library warnings (numpy's RuntimeWarnings, a C3D package's notes) are no message for a user:
+    # logged with -v, silent otherwise, here and in worker processes (which read PYTHONWARNINGS)
+    logging.captureWarnings(True)
+    logging.getLogger("py.warnings").setLevel(logging.INFO if verbose else logging.CRITICAL)
+    if not verbose:
+        warnings.simplefilter("ignore")
+        os.environ["PYTHONWARNINGS"] = "ignore"
 
 
-rate_option = click.option("--rate", type=float, default=None,
+def _check_rate(ctx, param, value):
+    from .formats import MAX_RATE, MIN_RATE
+    if value is not None and not (MIN_RATE <= value <= MAX_RATE):
+        raise UsageError(f"--rate {value:g}: outside {MIN_RATE:g}-{MAX_RATE:g} Hz")
+    return value
+
+
+rate_option = click.option("--rate", type=float, default=None, callback=_check_rate,
                            help="Frame rate (Hz) for files that do not state one (CSV without a time column).")
 
 

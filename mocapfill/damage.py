@@ -12,7 +12,7 @@ import numpy as np
 from . import formats, masking
 from .errors import MocapfillError
 from .formats import hdf5
-from .outputs import output_names
+from .outputs import blocked, output_folder, output_names, side_path, unique_inputs
 from .pipeline import require_rate
 from .recording import Recording
 
@@ -45,28 +45,36 @@ def file_rng(seed: int, index: int) -> np.random.Generator:
 
 def run(paths: list[str], out_dir, options: MaskOptions) -> list[dict]:
     masking.validate(options.ratio, options.lam, options.algorithm, options.units_frac)
-    out_dir = Path(out_dir)
-    targets = output_names(paths, out_dir)
+    paths = unique_inputs(paths)
+    targets = output_names(paths, Path(out_dir), sides=("truth.h5",))
     results = []
-    for i, p in enumerate(paths):
-        entry = {"input": p, "status": "failed"}
-        try:
-            recording = formats.read(p, rate=options.rate)
-            removed = damage(recording, options, file_rng(options.seed, i))
-            damaged = recording.values.copy()
-            damaged[removed] = np.nan
+    with output_folder(out_dir):
+        for i, p in enumerate(paths):
+            entry = {"input": p, "status": "failed"}
             target = targets[p]
-            truth = target.with_name(target.stem + ".truth.h5")
-            with formats.atomic_path(truth) as tmp:
-                hdf5.save(tmp, recording.values, recording.labels, recording.rate, recording.units, recording.kind,
-                          source=p, joint_of_channel=recording.joint_of_channel, removed=removed)
-            formats.write(recording.with_values(damaged), target)
-            observed = int((~np.isnan(recording.values)).sum())
-            entry.update(status="ok", output=str(target), truth=str(truth), removed=int(removed.sum()),
-                         removed_fraction=float(removed.sum() / max(observed, 1)))
-        except MocapfillError as exc:
-            entry["error"] = str(exc)
-        results.append(entry)
+            truth = side_path(target, "truth.h5")
+            try:
+                for path in (target, truth):
+                    if blocked(path):
+                        raise MocapfillError(f"{p}: {blocked(path)}")
+                recording = formats.read(p, rate=options.rate)
+                removed = damage(recording, options, file_rng(options.seed, i))
+                damaged = recording.values.copy()
+                damaged[removed] = np.nan
+                formats.write_bytes(truth, hdf5.to_bytes(recording.values, recording.labels, recording.rate,
+                                                         recording.units, recording.kind, source=p,
+                                                         joint_of_channel=recording.joint_of_channel, removed=removed))
+                try:
+                    formats.write(recording.with_values(damaged), target)
+                except BaseException:
+                    truth.unlink(missing_ok=True)  # a truth without its damaged copy is a partial output
+                    raise
+                observed = int((~np.isnan(recording.values)).sum())
+                entry.update(status="ok", output=str(target), truth=str(truth), removed=int(removed.sum()),
+                             removed_fraction=float(removed.sum() / max(observed, 1)))
+            except MocapfillError as exc:
+                entry["error"] = str(exc)
+            results.append(entry)
     return results
 
 

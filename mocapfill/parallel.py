@@ -1,8 +1,14 @@
 """Run independent tasks here, in N local processes, or on a Dask cluster; results in task order.
 
-Whenever there is more than one task, every task runs with one BLAS thread, wherever it runs: a
-BLAS library sums in another order with another thread count, so this is what makes the numbers,
-to the last bit, independent of `--jobs` and `--scheduler`. A lone task runs here with every core.
+Every task runs with one BLAS thread, wherever it runs and however many tasks there are: a BLAS
+library sums in another order with another thread count, so this is what makes the numbers, to
+the last bit, independent of `--jobs`, `--scheduler` and of how many tasks a run has (a resumed
+run that refits one file alone gets the bytes it got beside the others). Parallelism comes from
+running tasks side by side.
+
+A task that raises returns its error in its place: a MocapfillError as it is, anything else (a
+bug) as an InternalError carrying one line, so one bad task never stops the others; a worker
+process that dies fails the tasks it took with an InternalError.
 
 `shared` (for example the recordings of a benchmark) is sent once to each worker process, or
 scattered once to a Dask cluster, rather than with every task.
@@ -14,20 +20,27 @@ import contextlib
 import multiprocessing
 import os
 
-from .errors import MocapfillError, UsageError
+from .errors import InternalError, MocapfillError, UsageError
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 _worker_shared: tuple = ()
 
 
-def _call(func, args, shared: tuple = (), limit_threads=False):
-    """func(*shared, *args); `shared` is () or a 1-tuple (it crosses process boundaries intact)."""
+def _call(func, args, shared: tuple = ()):
+    """func(*shared, *args) with one BLAS thread; `shared` is () or a 1-tuple (it crosses process
+    boundaries intact)."""
     from threadpoolctl import threadpool_limits
     try:
-        with threadpool_limits(limits=1) if limit_threads else contextlib.nullcontext():
+        with threadpool_limits(limits=1):
             return func(*shared, *args)
     except MocapfillError as exc:
         return exc
+    except (KeyboardInterrupt, SystemExit):
+        raise
+    except Exception as exc:
+        if os.environ.get("MOCAPFILL_DEBUG"):
+            raise
+        return InternalError.of(exc)
 
 
 def _init_worker(shared):
@@ -36,7 +49,7 @@ def _init_worker(shared):
 
 
 def _call_in_worker(func, args):
-    return _call(func, args, _worker_shared, limit_threads=True)
+    return _call(func, args, _worker_shared)
 
 
 @contextlib.contextmanager
@@ -77,7 +90,7 @@ def map_tasks(func, tasks: list[tuple], jobs: int = 1, progress=None, on_result=
         return _on_dask(func, tasks, shared, scheduler, results, finished)
     if jobs <= 1 or total <= 1:
         for i, t in enumerate(tasks):
-            results[i] = _call(func, t, shared, limit_threads=total > 1)
+            results[i] = _call(func, t, shared)
             finished(i, i + 1)
         return results
     context = multiprocessing.get_context("spawn")
@@ -85,7 +98,10 @@ def map_tasks(func, tasks: list[tuple], jobs: int = 1, progress=None, on_result=
             min(jobs, total), mp_context=context, initializer=_init_worker, initargs=(shared,)) as pool:
         futures = {pool.submit(_call_in_worker, func, t): i for i, t in enumerate(tasks)}
         for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
-            results[futures[future]] = future.result()
+            try:
+                results[futures[future]] = future.result()
+            except concurrent.futures.process.BrokenProcessPool as exc:
+                results[futures[future]] = InternalError(f"internal error (a worker process died: {exc})")
             finished(futures[future], done)
     return results
 
@@ -101,7 +117,7 @@ def _on_dask(func, tasks, shared, scheduler, results, finished):
         raise UsageError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
     with client:
         remote = (client.scatter(shared[0], broadcast=True),) if shared else ()
-        futures = [client.submit(_call, func, t, remote, True, pure=False) for t in tasks]
+        futures = [client.submit(_call, func, t, remote, pure=False) for t in tasks]
         index = {f.key: i for i, f in enumerate(futures)}
         for done, future in enumerate(as_completed(futures, loop=client.loop), 1):
             i = index[future.key]

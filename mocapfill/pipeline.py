@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import os
 
 import numpy as np
 
 from . import methods, sequences
-from .errors import InputError, UsageError
+from .errors import InputError, MethodError, UsageError
 from .recording import Recording
 
 log = logging.getLogger(__name__)
@@ -161,3 +162,27 @@ def gap_bridge(residual: np.ndarray) -> np.ndarray:
 def left_unfilled(filled: Filled) -> str | None:
     """The method's reason for the values it could not fill, if it left any."""
     return filled.completion.info.get("unfilled")
+
+
+def available_memory() -> int:
+    """Bytes of memory this process can still take (MemAvailable; the physical size elsewhere)."""
+    try:
+        with open("/proc/meminfo") as handle:
+            for line in handle:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def check_memory(recordings: list[Recording], method) -> None:
+    """Refuse a fit whose working memory (method.memory_factor x the values) would not fit in the
+    memory available now, before anything large is allocated."""
+    need = method.memory_factor * sum(r.values.nbytes for r in recordings)
+    have = available_memory()
+    if need > have:
+        names = ", ".join(r.path for r in recordings[:3]) + (" ..." if len(recordings) > 3 else "")
+        raise MethodError(f"{names}: {method.name} needs about {need / 2**30:.1f} GiB for "
+                          f"{sum(r.values.size for r in recordings)} values, more than the {have / 2**30:.1f} GiB "
+                          f"available; cut the trial or fit the files one at a time (--per-file)")

@@ -3,15 +3,18 @@ format (only the gaps change), and write report.json and report.md."""
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import logging
 import time
 from pathlib import Path
 
 import numpy as np
 
-from . import formats, methods, parallel, pipeline
-from .errors import MocapfillError, UsageError
-from .outputs import output_names, remove_stale_parts, write_json, write_text
+from . import __version__, formats, methods, parallel, pipeline
+from .errors import InternalError, MocapfillError, UsageError
+from .outputs import (blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_png,
+                      write_text)
 from .recording import Recording
 
 log = logging.getLogger(__name__)
@@ -84,7 +87,8 @@ def validation_mask(recording: Recording, rng: np.random.Generator, fraction: fl
     gapped = [cols for cols in groups if missing[:, cols].any() and not missing[:, cols].all()]
     groups = gapped or groups
     longest = max(1, frames // 4)
-    lengths = np.minimum(lengths, longest) if lengths else np.array([max(1, round(0.2 * (recording.rate or 100)))])
+    # every length fits the trial (a 5-frame clip without gaps gets 1-frame gaps, not 20-frame ones)
+    lengths = np.minimum(lengths if lengths else [max(1, round(0.2 * (recording.rate or 100)))], longest)
     hidden = np.zeros(missing.shape, dtype=bool)
     target = fraction * (~missing).sum()
     for _ in range(200 + 20 * len(groups)):
@@ -103,19 +107,23 @@ class Scan:
     key: tuple           # (kind, the marker set or BVH channel list)
     units: tuple         # marker (or BVH joint) names
     unobserved: tuple    # those never observed in the file
+    digest: str = ""     # sha256 of the file's bytes
+    empty: bool = False  # nothing at all is observed
 
     @classmethod
-    def of(cls, r: Recording) -> Scan:
+    def of(cls, r: Recording, digest: str = "") -> Scan:
         pipeline.require_unique_names(r)
         key = (r.kind, frozenset(r.names)) if r.kind == "markers" else (r.kind, tuple(r.labels))
-        return cls(key, tuple(_unit_names(r)), tuple(pipeline.unobserved_markers(r)))
+        return cls(key, tuple(_unit_names(r)), tuple(pipeline.unobserved_markers(r)), digest,
+                   bool(np.isnan(r.values).all()))
 
 
 def repair_group(results: list[FileResult], targets: dict, keep: set, options: RepairOptions, seed: int,
-                 donors: dict | None = None) -> list[FileResult]:
+                 donors: dict | None = None, stamps: dict | None = None) -> list[FileResult]:
     """Read, fit and write one group of files (run in a worker): each output is written as soon
     as the group is fitted, so a crash loses only the groups that were running. `donors` names,
-    per file, the other files of its marker set that observe a marker it never does."""
+    per file, the other files of its marker set that observe a marker it never does; `stamps`
+    the fingerprint of each file's output (inputs and options), recorded beside it."""
     paths = [r.input for r in results]
     recordings = [formats.read(p, rate=options.rate) for p in paths]
     if len(recordings) > 1 or options.common_markers:
@@ -135,22 +143,45 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
             values = np.where(withhold, np.nan, values)
             sd = np.where(withhold, np.nan, sd)
             result.withheld = int(withhold.sum())
-        write = p not in keep
-        # the side files first: an output that exists (--skip-existing) has its side files
-        if sd is not None:
-            _write_side(targets[p], "uncertainty.h5", result, "uncertainty", write,
-                        lambda path, r=r, sd=sd: _save_uncertainty(r, sd, path))
-        if options.plots:
-            _write_side(targets[p], "png", result, "plot", write,
-                        lambda path, r=r, v=values, sd=sd: plot_repair(r, v, sd, path))
-        _write_one(r, values, targets[p], result, write=write)
+        _count(r, values, result)
         if result.left_missing and note:
             result.note = "; ".join(x for x in (result.note, note) if x)
         if result.withheld:
             result.note = ((result.note + "; ") if result.note else "") + \
                 f"{result.withheld} values with a posterior sd above --max-sd {options.max_sd:g} left missing"
+        sides = {}
+        if sd is not None:
+            sides["uncertainty.h5"] = lambda path, r=r, sd=sd: _save_uncertainty(r, sd, path)
+        if options.plots:
+            sides["png"] = lambda path, r=r, v=values, sd=sd: plot_repair(r, v, sd, path)
+        if p not in keep:
+            _deliver(r, values, targets[p], sides, result, (stamps or {}).get(p))
         out.append(result)
     return out
+
+
+def _deliver(recording: Recording, values: np.ndarray, target: Path, sides: dict, result: FileResult,
+             fingerprint: str | None) -> None:
+    """Write one file's side files, its repaired file and its stamp; on any failure remove what
+    was written for it (no partial output) and record the file as failed."""
+    written = []
+    try:
+        for side, writer in sides.items():
+            path = side_path(target, side)
+            writer(path)
+            written.append(path)
+            setattr(result, SIDE_FIELDS[side], str(path))
+        recording, values = _whole(recording, values)
+        formats.write(recording.with_values(values), target)
+        written.append(target)
+        result.status, result.output = "ok", str(target)
+        if fingerprint:
+            _write_stamp(target, fingerprint, written, result)
+    except MocapfillError as exc:
+        for path in written:
+            path.unlink(missing_ok=True)
+        result.status, result.output, result.error = "failed", None, str(exc)
+        result.uncertainty = result.plot = None
 
 
 def _fit_observed(recordings: list[Recording], options: RepairOptions, seed: int):
@@ -229,21 +260,27 @@ def _donors(sets: list[list[str]], scans: dict) -> dict:
 
 
 def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
+    """Fill a group's gaps from every observed value (what is written) and, with --validate, fit
+    it again with about 3 % of the observed values hidden, only to measure the error on those:
+    the estimate never changes the written fills."""
     method = methods.get(options.method).from_params(dict(options.params))
-    hidden = [validation_mask(r, np.random.default_rng([seed, 7, k])) if options.validate
-              else np.zeros(r.values.shape, dtype=bool) for k, r in enumerate(recordings)]
-    values = [np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)]
+    pipeline.check_memory(recordings, method)
     # a single-trial method (pmm, kalman, spline) sees each file whole, at its native rate
     processing = pipeline.Processing() if method.single_trial else options.processing
-    # a joint method's fill, fitted at the internal rate, is made to meet the data at both ends of
-    # each gap; the single-trial methods are written as published
-    filled = pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
-                               meet_data=not method.single_trial)
-    checks = [_validation(r, f, h) if options.validate else None for r, f, h in zip(recordings, filled.values, hidden)]
-    # the hidden values are observed: the output keeps them exactly
-    out = [np.where(h, r.values, f) for r, f, h in zip(recordings, filled.values, hidden)]
-    sds = None if filled.sd is None else [np.where(h, 0.0, sd) for sd, h in zip(filled.sd, hidden)]
-    return out, sds, pipeline.left_unfilled(filled), checks
+
+    def fill(values):
+        # a joint method's fill, fitted at the internal rate, is made to meet the data at both
+        # ends of each gap; the single-trial methods are written as published
+        return pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
+                                 meet_data=not method.single_trial)
+
+    filled = fill([r.values for r in recordings])
+    checks = [None] * len(recordings)
+    if options.validate:
+        hidden = [validation_mask(r, np.random.default_rng([seed, 7, k])) for k, r in enumerate(recordings)]
+        check = fill([np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)])
+        checks = [_validation(r, f, h) for r, f, h in zip(recordings, check.values, hidden)]
+    return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
 
 
 def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) -> dict:
@@ -263,81 +300,175 @@ def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) ->
 
 
 def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dict:
-    """Repair `paths` into `out_dir`. Returns the report (also written as report.json/.md)."""
+    """Repair `paths` into `out_dir`. Returns the report (also written as report.json/.md).
+
+    Whatever goes wrong with one file (unreadable, unwritable, a bug in a method) becomes that
+    file's `failed` entry; the others are done and the report is written. Only problems of the
+    whole run (bad options, an output directory that cannot be used or is in use) raise."""
     out_dir = Path(out_dir)
     methods.get(options.method).from_params(dict(options.params))  # bad options fail before any work
     if options.max_sd is not None and not methods.get(options.method).has_variance:
         raise UsageError(f"--max-sd needs a method with posterior variances; {options.method} has none "
                          f"(for example: {', '.join(n for n in methods.names() if methods.get(n).has_variance)})")
-    targets = output_names(paths, out_dir)
+    paths = unique_inputs(paths)
+    targets = output_names(paths, out_dir, sides=SIDE_FILES)
     results = {p: FileResult(input=p) for p in paths}
     started = time.time()
-    remove_stale_parts(out_dir)
-    done_before = {p for p in paths if options.skip_existing and targets[p].exists()}
+    with output_folder(out_dir, reserved=REPORT_FILES):
+        for p in paths:  # a directory where an output or side file goes: that file fails, now
+            reason = next(filter(None, (blocked(x) for x in _family_of(targets[p]))), None)
+            if reason:
+                results[p].error = f"{p}: {reason}"
+        # one pass over the files learns each one's marker set and the markers it never observes; the
+        # values are dropped again and each group reads its own files when it is fitted, so memory
+        # holds the groups being fitted, never the whole archive
+        scans: dict[str, Scan] = {}
+        for p in [p for p in paths if results[p].error is None]:
+            try:
+                scans[p] = Scan.of(formats.read(p, rate=options.rate), file_digest(p))
+            except MocapfillError as exc:
+                results[p].error = str(exc)
+            except Exception as exc:  # a bug on one file must not stop the batch
+                results[p].error = f"{p}: {InternalError.of(exc)}"
+        for p in [p for p in scans if scans[p].empty]:  # nothing observed: nothing to fill from
+            _write_unchanged(p, targets[p], results[p], options.rate)
+        readable = [p for p in scans if not scans[p].empty]
+        if options.per_file or methods.get(options.method).single_trial:
+            groups = [[p] for p in readable]
+        elif options.common_markers:  # one joint fit on the markers every file has
+            groups = [readable] if readable else []
+        else:  # one joint fit per marker set: files with other markers are fitted on their own
+            groups = marker_set_groups(readable, scans)
+        for g in groups:  # BVH channels never observed fail; markers are handled in the fit
+            _check_observed([p for p in g if scans[p].key[0] != "markers"], scans, results)
+        # a marker a file never observes is filled from the files of its marker set that do
+        donors = _donors(marker_set_groups(readable, scans), scans)
+        groups = [[p for p in g if results[p].error is None] for g in groups]
+        groups = [g for g in groups if g]
+        for i, g in enumerate(groups):
+            for p in g:
+                results[p].group = i
+        # a group's fingerprint covers its inputs' bytes and the options: it seeds the fit (so a
+        # file's repair does not depend on its place in the command) and stamps each output
+        prints = {tuple(g): fill_fingerprint([scans[p].digest for p in g], options) for g in groups}
+        stamps = {p: output_fingerprint(prints[tuple(g)], k, options) for g in groups for k, p in enumerate(g)}
+        done_before = set()
+        if options.skip_existing:
+            for p in stamps:
+                kept = _kept_result(targets[p], stamps[p])
+                if kept is not None:
+                    results[p] = dataclasses.replace(kept, group=results[p].group)
+                    done_before.add(p)
+                elif targets[p].exists():
+                    results[p].note = "the existing output came from other input or options and was recomputed"
+        # a file fitted on its own whose output is kept needs no fit; in a joint fit every file still
+        # takes part (so the others get exactly the fill of an uninterrupted run), only the write is skipped
+        groups = [g for g in groups if not set(g) <= done_before]
+        tasks = [([results[p] for p in g], {p: targets[p] for p in g}, {p for p in g if p in done_before},
+                  options, int(prints[tuple(g)][:15], 16), {p: donors.get(p, {}) for p in g},
+                  {p: stamps[p] for p in g}) for g in groups]
 
-    # one pass over the files learns each one's marker set and the markers it never observes; the
-    # values are dropped again and each group reads its own files when it is fitted, so memory
-    # holds the groups being fitted, never the whole archive
-    scans: dict[str, Scan] = {}
-    for p in paths:
-        try:
-            scans[p] = Scan.of(formats.read(p, rate=options.rate))
-        except MocapfillError as exc:
-            results[p].error = str(exc)
-    readable = list(scans)
-    if options.per_file or methods.get(options.method).single_trial:
-        groups = [[p] for p in readable]
-    elif options.common_markers:  # one joint fit on the markers every file has
-        groups = [readable] if readable else []
-    else:  # one joint fit per marker set: files with other markers are fitted on their own
-        groups = marker_set_groups(readable, scans)
-    for g in groups:  # BVH channels never observed fail; markers are handled in the fit
-        _check_observed([p for p in g if scans[p].key[0] != "markers"], scans, results)
-    # a marker a file never observes is filled from the files of its marker set that do
-    donors = _donors(marker_set_groups(readable, scans), scans)
-    groups = [[p for p in g if results[p].error is None] for g in groups]
-    groups = [g for g in groups if g]
-    for i, g in enumerate(groups):
-        for p in g:
-            results[p].group = i
-    # a file fitted on its own whose output exists needs no fit; in a joint fit every file still
-    # takes part (so the others get exactly the fill of an uninterrupted run), only the write is skipped
-    for g in [g for g in groups if set(g) <= done_before]:
-        for p in g:
-            _kept(p, targets[p], results[p], options.rate)
-    # a group's seed comes from its place among all groups, so a resumed run (--skip-existing)
-    # fits the remaining files exactly as the uninterrupted run did
-    seeds = {tuple(g): options.seed + i for i, g in enumerate(groups)}
-    groups = [g for g in groups if not set(g) <= done_before]
-    tasks = [([results[p] for p in g], {p: targets[p] for p in g}, {p for p in g if p in done_before},
-              options, seeds[tuple(g)], {p: donors.get(p, {}) for p in g}) for g in groups]
+        def collect(index, outcome):
+            for k, p in enumerate(groups[index]):
+                if isinstance(outcome, (MocapfillError, InternalError)):
+                    text = str(outcome)
+                    results[p].error = text if p in text else f"{p}: {text}"
+                elif p not in done_before:
+                    results[p] = outcome[k]
 
-    def collect(index, outcome):
-        for p in groups[index]:
-            if isinstance(outcome, MocapfillError):
-                results[p].error = str(outcome)
-            else:
-                results[p] = outcome[groups[index].index(p)]
+        parallel.map_tasks(repair_group, tasks, options.jobs, progress, on_result=collect, scheduler=options.scheduler)
 
-    parallel.map_tasks(repair_group, tasks, options.jobs, progress, on_result=collect, scheduler=options.scheduler)
-
-    report = {
-        "command": "repair",
-        "method": options.method,
-        "params": dict(options.params),
-        "seed": options.seed,
-        "processing": dataclasses.asdict(options.processing),
-        "max_sd": options.max_sd,
-        "validate": options.validate,
-        "seconds": round(time.time() - started, 3),
-        "files": [dataclasses.asdict(results[p]) for p in paths],
-        "succeeded": sum(results[p].status == "ok" for p in paths),
-        "failed": sum(results[p].status != "ok" for p in paths),
-    }
-    if report["succeeded"]:  # when every file failed nothing at all is written
-        write_json(out_dir / "report.json", report)
-        write_text(out_dir / "report.md", render_markdown(report))
+        report = {
+            "command": "repair",
+            "version": __version__,
+            "method": options.method,
+            "method_version": methods.get(options.method).version,
+            "params": dict(options.params),
+            "seed": options.seed,
+            "processing": dataclasses.asdict(options.processing),
+            "max_sd": options.max_sd,
+            "validate": options.validate,
+            "seconds": round(time.time() - started, 3),
+            "files": [{**dataclasses.asdict(results[p]),
+                       "digest": {"input": scans[p].digest if p in scans else None, "fingerprint": stamps.get(p)}}
+                      for p in paths],
+            "succeeded": sum(results[p].status == "ok" for p in paths),
+            "failed": sum(results[p].status != "ok" for p in paths),
+        }
+        if report["succeeded"]:  # when every file failed nothing at all is written
+            write_json(out_dir / "report.json", report)
+            write_text(out_dir / "report.md", render_markdown(report))
     return report
+
+
+# side files beside each output, and the FileResult field naming each
+SIDE_FILES = ("uncertainty.h5", "png")
+SIDE_FIELDS = {"uncertainty.h5": "uncertainty", "png": "plot"}
+REPORT_FILES = ("report.json", "report.md")
+# DIR/.mocapfill/<output name>.json: which inputs and options made the output (--skip-existing)
+STAMP_DIR = ".mocapfill"
+
+
+def _family_of(target: Path) -> list[Path]:
+    return [target] + [side_path(target, side) for side in SIDE_FILES] + [_stamp_path(target)]
+
+
+def file_digest(path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def fill_fingerprint(digests: list[str], options: RepairOptions) -> str:
+    """sha256 of what a group's fills depend on: its inputs' bytes (in order) and the options of
+    the fit. It seeds the fit, so a file's fill does not depend on its place in the command, on
+    --jobs, --scheduler or --skip-existing, nor on --max-sd or --no-plots (applied after the fit)."""
+    cls = methods.get(options.method)
+    what = {"mocapfill": __version__, "method": options.method, "method_version": cls.version,
+            "params": sorted(options.params), "seed": options.seed, "rate": options.rate,
+            "processing": None if cls.single_trial else dataclasses.asdict(options.processing),
+            "common_markers": options.common_markers, "per_file": options.per_file,
+            "validate": options.validate, "inputs": digests}
+    return _sha(what)
+
+
+def output_fingerprint(fill: str, index: int, options: RepairOptions) -> str:
+    """What one file's outputs depend on: its group's fill, its place there, and the options that
+    act after the fit (--max-sd, plots)."""
+    return _sha({"fill": fill, "index": index, "max_sd": options.max_sd, "plots": options.plots})
+
+
+def _sha(what) -> str:
+    return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _stamp_path(target: Path) -> Path:
+    return target.parent / STAMP_DIR / f"{target.name}.json"
+
+
+def _write_stamp(target: Path, fingerprint: str, written: list[Path], result: FileResult) -> None:
+    stamp = {"fingerprint": fingerprint, "files": {p.name: file_digest(p) for p in written},
+             "result": dataclasses.asdict(result)}
+    write_json(_stamp_path(target), stamp)
+
+
+def _kept_result(target: Path, fingerprint: str) -> FileResult | None:
+    """--skip-existing: the result an earlier run recorded for `target`, if that run had the same
+    inputs and options and every file it wrote is still there with the same bytes; else None."""
+    try:
+        stamp = json.loads(_stamp_path(target).read_text(encoding="utf-8"))
+        if stamp.get("fingerprint") != fingerprint or target.name not in stamp["files"]:
+            return None
+        for name, digest in stamp["files"].items():
+            if file_digest(target.parent / name) != digest:
+                return None
+        result = FileResult(**stamp["result"])
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    result.note = "; ".join(x for x in (result.note, "kept from an earlier run (--skip-existing)") if x)
+    return result
 
 
 def marker_set_groups(paths: list[str], scans: dict[str, Scan]) -> list[list[str]]:
@@ -372,44 +503,42 @@ def _unit_names(r: Recording) -> list[str]:
     return r.names if r.kind == "markers" else list(dict.fromkeys(r.joint_of_channel or r.labels))
 
 
-def _kept(path: str, target: Path, result: FileResult, rate: float | None):
-    """--skip-existing: report an output an earlier run completed (renames are atomic, so it is whole)."""
+def _whole(recording: Recording, values: np.ndarray) -> tuple[Recording, np.ndarray]:
+    """With --common-markers the fit saw the shared markers only: the file is written whole."""
+    if isinstance(recording.source, dict) and "full" in recording.source:
+        full = recording.source["full"]
+        index = {n: i for i, n in enumerate(full.names)}
+        cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in recording.source["names"]])
+        merged = full.values.copy()
+        merged[:, cols] = values
+        return full, merged
+    return recording, values
+
+
+def _count(recording: Recording, values: np.ndarray, result: FileResult) -> None:
+    """The report's counts for one file: frames, values missing before, filled, left missing."""
+    recording, values = _whole(recording, values)
+    result.frames, result.markers = recording.frames, len(recording.labels)
+    result.missing_before = int(np.isnan(recording.original).sum())
+    result.left_missing = int(np.isnan(values).sum())
+    result.filled = result.missing_before - result.left_missing
+    if result.left_missing:
+        names = _unit_names(recording)
+        result.unfilled = {names[i]: int(np.isnan(values[:, cols]).any(axis=1).sum())
+                           for i, cols in enumerate(recording.unit_groups("marker"))
+                           if np.isnan(values[:, cols]).any()}
+
+
+def _write_unchanged(path: str, target: Path, result: FileResult, rate) -> None:
+    """A file in which nothing is observed has nothing to fill from: written as it is, reported."""
     try:
         recording = formats.read(path, rate=rate)
-        values = formats.read(target).values
-        if values.shape != recording.values.shape:
-            raise MocapfillError(f"{target}: exists but does not match {recording.path}; remove it or drop --skip-existing")
-        _write_one(recording, values, target, result, write=False)
-        result.note = "kept from an earlier run (--skip-existing)"
-    except MocapfillError as exc:
-        result.error = str(exc)
-
-
-def _write_one(recording: Recording, values: np.ndarray, target: Path, result: FileResult, write: bool = True):
-    try:
-        if isinstance(recording.source, dict) and "full" in recording.source:
-            full = recording.source["full"]
-            index = {n: i for i, n in enumerate(full.names)}
-            cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in recording.source["names"]])
-            merged = full.values.copy()
-            merged[:, cols] = values
-            recording, values = full, merged
-        if write:
-            formats.write(recording.with_values(values), target)
+        _count(recording, recording.values, result)
+        result.note = "nothing is observed in this file, so there is nothing to fill from; written unchanged"
+        formats.write(recording, target)
         result.status, result.output = "ok", str(target)
-        result.frames, result.markers = recording.frames, len(recording.labels)
-        result.missing_before = int(np.isnan(recording.original).sum())
-        result.left_missing = int(np.isnan(values).sum())
-        result.filled = result.missing_before - result.left_missing
-        if result.left_missing:
-            names = _unit_names(recording)
-            result.unfilled = {names[i]: int(np.isnan(values[:, cols]).any(axis=1).sum())
-                               for i, cols in enumerate(recording.unit_groups("marker"))
-                               if np.isnan(values[:, cols]).any()}
     except MocapfillError as exc:
         result.error = str(exc)
-    except OSError as exc:
-        result.error = f"{target}: cannot be written ({exc.strerror})"
 
 
 def estimate_text(result: dict) -> str:
@@ -418,30 +547,12 @@ def estimate_text(result: dict) -> str:
     return f"{check['rmse']:.4g} {check['units']}".strip() if check.get("rmse") is not None else ""
 
 
-def side_path(target: Path, suffix: str) -> Path:
-    """DIR/<stem>.<suffix> beside the repaired DIR/<stem>.<ext>."""
-    return target.with_name(f"{target.stem}.{suffix}")
-
-
-def _write_side(target: Path, suffix: str, result: FileResult, field: str, write: bool, writer) -> None:
-    """Write DIR/<stem>.<suffix> atomically (unless kept from an earlier run) and name it in `field`."""
-    path = side_path(target, suffix)
-    try:
-        if write:
-            with formats.atomic_path(path) as tmp:
-                writer(tmp)
-        if path.exists():
-            setattr(result, field, str(path))
-    except OSError as exc:
-        result.error = f"{path}: cannot be written ({exc.strerror})"
-
-
 def _save_uncertainty(recording: Recording, sd: np.ndarray, path: Path) -> None:
     """The posterior sd of every filled value in data units (0 where observed, NaN where left
     missing), as a mocapfill HDF5 recording with the input's labels and rate."""
     from .formats import hdf5
-    hdf5.save(path, sd, recording.labels, recording.rate, recording.units, recording.kind,
-              source=recording.path, joint_of_channel=recording.joint_of_channel)
+    formats.write_bytes(path, hdf5.to_bytes(sd, recording.labels, recording.rate, recording.units, recording.kind,
+                                            source=recording.path, joint_of_channel=recording.joint_of_channel))
 
 
 def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None, path: Path, markers: int = 3) -> None:
@@ -475,8 +586,10 @@ def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None,
     fig.suptitle(f"{Path(recording.path).name}: observed (colour), filled (black)"
                  + (", +-2 sd (grey)" if sd is not None else ""), fontsize="small")
     fig.tight_layout()
-    fig.savefig(path, format="png", metadata={"Software": None})
-    plt.close(fig)
+    try:
+        write_png(fig, path)
+    finally:
+        plt.close(fig)
 
 
 def render_markdown(report: dict) -> str:

@@ -1,6 +1,7 @@
 """Statistics, tables and plots of benchmark results."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +9,7 @@ import pandas as pd
 from scipy import stats
 
 from . import methods
-from .outputs import write_json, write_text
+from .outputs import write_json, write_png, write_text
 
 ALPHA = 0.05
 KNN = 3  # the k of the downstream k-NN check (Appendix A.2.1)
@@ -244,7 +245,6 @@ def plot_sharing(matrix: list, names: list[str], method: str, path: Path) -> Non
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .formats import atomic_path
     d = np.array(matrix, dtype=float)
     with np.errstate(divide="ignore"):
         sim = np.where(d > 0, 1.0 / d, np.nan)
@@ -257,8 +257,7 @@ def plot_sharing(matrix: list, names: list[str], method: str, path: Path) -> Non
     ax.set_title(f"factor sharing, {method}")
     fig.colorbar(image, ax=ax, fraction=0.046)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+    write_png(fig, path)
     plt.close(fig)
 
 
@@ -267,7 +266,6 @@ def plot_rmse(summary: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .formats import atomic_path
     ratios = summary["ratios"]
     many = len(summary["methods"]) > 6
     fig, ax = plt.subplots(figsize=(8.4 if many else 6.4, 4.6), dpi=110)
@@ -292,8 +290,7 @@ def plot_rmse(summary: dict, path: Path) -> None:
     else:
         ax.legend(loc="best", fontsize="small")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
+    write_png(fig, path)
     plt.close(fig)
 
 
@@ -303,3 +300,35 @@ def write_benchmark(out_dir: Path, table: pd.DataFrame, summary: dict) -> None:
     plot_rmse(summary, out_dir / "rmse_vs_ratio.png")
     for method, matrix in (summary.get("classes") or {}).get("sharing", {}).items():
         plot_sharing(matrix, summary["classes"]["names"], method, out_dir / f"sharing_{method}.png")
+
+
+def provenance(method_names: list[str] | None = None) -> list[str]:
+    """Markdown lines saying what produced a measured result: mocapfill's version and commit (with
+    `+changes` when the work tree differs from it), the versions of the methods involved, the
+    machine and the date."""
+    import datetime
+    import platform
+    import subprocess
+
+    from . import __version__, methods
+    root = Path(__file__).resolve().parent.parent
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True,
+                                text=True, timeout=10).stdout.strip() or "unknown"
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+        commit += "+changes" if dirty else ""
+    except (OSError, subprocess.SubprocessError):
+        commit = "unknown"
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as handle:
+            cpu = next((line.split(":", 1)[1].strip() for line in handle if line.startswith("model name")), cpu)
+    except OSError:
+        pass
+    names = method_names if method_names is not None else methods.names()
+    versions = ", ".join(f"{n} {methods.get(n).version}" for n in names)
+    return [f"- mocapfill {__version__}, commit {commit}",
+            f"- method versions: {versions}",
+            f"- machine: {cpu}, {os.cpu_count()} cores; Python {platform.python_version()}",
+            f"- date: {datetime.date.today().isoformat()}"]

@@ -138,7 +138,7 @@ def test_batch_with_a_bad_file_exits_1_and_repairs_the_rest(tmp_path, copy_fixtu
     assert (tmp_path / "out" / "rolling_200.c3d").exists() and not (tmp_path / "out" / "bad.c3d").exists()
     report = json.loads((tmp_path / "out" / "report.json").read_text())
     assert [f["status"] for f in report["files"]] == ["ok", "failed"] and "bad.c3d" in report["files"][1]["error"]
-    assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".")]  # no temporary left
+    assert not [p for p in (tmp_path / "out").iterdir() if p.name.startswith(".") and p.name != ".mocapfill"]  # no temporary left
 
 
 def test_paths_from_stdin_and_name_collisions(tmp_path, copy_fixture):

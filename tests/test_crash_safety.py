@@ -60,8 +60,8 @@ def visible(folder):
 
 def test_kill_a_200_file_repair_halfway_then_skip_existing_gives_identical_files(tmp_path):
     """The default method with --jobs 2 on a 200-file archive, killed (SIGKILL, whole process
-    group) once half the outputs exist: whatever exists under a final name is complete, and the
-    rerun with --skip-existing leaves every output (files and uncertainty; plots are off for time,
+    group) once half the outputs exist: whatever exists under a final name is complete, and after
+    one of those is deleted too, the rerun with --skip-existing leaves every output (files and uncertainty; plots are off for time,
     their byte-identity is tested in test_cli) identical to an uninterrupted run."""
     inputs = many_inputs(tmp_path, 200)
     args = ["repair", *inputs, "--jobs", "2", "--no-plots"]
@@ -74,6 +74,7 @@ def test_kill_a_200_file_repair_halfway_then_skip_existing_gives_identical_files
     assert 0 < len(done) < len(inputs), "the kill should land mid-run"
     for p in done:  # whatever exists under a final name is complete
         assert digest(p) == digest(tmp_path / "ref" / p.name)
+    done[0].unlink()  # and one finished output is lost: it is refitted alone, to the same bytes
     again = run_cli(*args, "-o", out, "--skip-existing")
     assert again.returncode == 0, again.stderr
     assert not list(out.glob(".*.part"))

@@ -9,9 +9,10 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
+import warnings
 from pathlib import Path
 
-from ..errors import InputError, UsageError
+from ..errors import InputError, OutputError, UsageError
 from ..recording import Recording
 
 SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".txt": "csv", ".tsv": "csv", ".bvh": "bvh",
@@ -48,49 +49,71 @@ def check_readable(path) -> Path:
     return path
 
 
+# frame rates a capture can have: below a frame every 1000 s or above a MHz a rate is a misread
+# (a time column of 5e-324 s steps, a C3D rate word of 1e-30) and would overflow downstream sizes
+MIN_RATE, MAX_RATE = 1e-3, 1e6
+
+
+def check_rate(path, rate) -> None:
+    if rate is not None and not (MIN_RATE <= rate <= MAX_RATE):
+        raise InputError(path, f"frame rate {rate:g} Hz is outside {MIN_RATE:g}-{MAX_RATE:g} Hz: "
+                               f"a misread time column or rate field")
+
+
 def read(path, rate: float | None = None) -> Recording:
     """Read a recording. `rate` is used when the file does not say (CSV without a time column)."""
     fmt = format_of(path)
     path = check_readable(path)
     try:
-        recording = _module(fmt).read(path, rate=rate)
+        with warnings.catch_warnings():  # a numpy warning on a hostile file is no message for a user
+            warnings.simplefilter("ignore", RuntimeWarning)
+            recording = _module(fmt).read(path, rate=rate)
     except InputError:
         raise
     except MemoryError:
         raise InputError(path, "too large to read into memory") from None
     except Exception as exc:  # a reader bug on a hostile file must still be one line, not a traceback
         raise InputError(path, f"not a readable {fmt.upper()} file ({type(exc).__name__}: {exc})") from None
+    if recording.frames == 0:
+        raise InputError(path, "holds no frames")
+    check_rate(path, recording.rate)
     recording.path = str(path)
     recording.format = fmt
     return recording
 
 
 def write(recording: Recording, path) -> None:
-    """Write `recording` in its own format to `path`, atomically (a temporary name, then rename)."""
+    """Write `recording` in its own format to `path`, atomically (a temporary name, then rename).
+    Every writer builds the file's bytes in memory first: only Python's own write touches the
+    disk, so a full disk is an OSError (caught by the caller), never a crash inside a C library."""
     fmt = format_of(path)
     if recording.format and fmt != recording.format:
         raise UsageError(f"{path}: cannot write a {recording.format} recording as {fmt}")
-    with atomic_path(path) as tmp:
-        _module(fmt).write(recording, tmp)
+    write_bytes(path, _module(fmt).encode(recording))
 
 
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yield a temporary path beside `path`; rename it over `path` only if the block succeeds,
-    so a crash never leaves a partial output file under the final name."""
+def write_bytes(path, data: bytes) -> None:
+    """`data` to `path` atomically: written and synced under a temporary name beside it, then
+    renamed, so a crash never leaves a partial file under the final name. An OSError (a full disk,
+    a read-only folder, a directory in the way) becomes an OutputError naming `path`, and the
+    temporary file is removed."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 would make outputs private
+    tmp = None
     try:
-        yield Path(tmp)
-        with open(tmp, "rb+") as handle:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+        with os.fdopen(fd, "wb") as handle:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.fchmod(handle.fileno(), 0o666 & ~umask)  # mkstemp's 0600 would make outputs private
+            handle.write(data)
+            handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
+    except BaseException as exc:
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        if isinstance(exc, OSError):
+            raise OutputError(path, exc.strerror or type(exc).__name__) from None
         raise

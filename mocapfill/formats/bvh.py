@@ -173,10 +173,11 @@ def rewrap_like(filled: np.ndarray, wrapped: np.ndarray) -> np.ndarray:
     return filled - 360.0 * np.round((filled - ref) / 360.0)
 
 
-def write(recording: Recording, path: Path) -> None:
+def encode(recording: Recording) -> bytes:
+    """The file's bytes with only the changed motion tokens replaced."""
     src = recording.source
     if not isinstance(src, dict) or "tokens" not in src:
-        raise InputError(path, "a BVH file can only be written from a recording read from BVH")
+        raise InputError(recording.path, "a BVH file can only be written from a recording read from BVH")
     new, old = recording.values, recording.original
     changed = ~(np.isnan(new) & np.isnan(old)) & ~(new == old)
     out = new.copy()
@@ -190,4 +191,4 @@ def write(recording: Recording, path: Path) -> None:
         i = src["rows_at"][r]
         ending = lines[i][len(lines[i].rstrip("\r\n")):]
         lines[i] = " ".join(row) + ending
-    Path(path).write_text("".join(lines), encoding="utf-8", newline="")
+    return "".join(lines).encode("utf-8")

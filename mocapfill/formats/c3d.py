@@ -43,6 +43,13 @@ def _layout(reader, path: Path) -> dict:
     size = path.stat().st_size
     if start < 512:
         raise InputError(path, f"data block {reader.header.data_block} points into the header")
+    # a data section that starts inside the parameters would make a write rewrite parameter bytes
+    # as point words (the block count in the parameter header is unreliable in real files: HDM05's
+    # says 9 blocks and holds 5, so the records themselves are walked)
+    param_end = _parameter_end(path, int(reader.header.parameter_block))
+    if start < param_end:
+        raise InputError(path, f"the data section (block {reader.header.data_block}) overlaps the parameter "
+                               f"section (which ends in block {(param_end - 1) // 512 + 1})")
     if start + frames * frame_bytes > size:
         held = max(0, (size - start) // frame_bytes)
         raise InputError(path, f"truncated: the header declares {frames} frames but the file holds {held}")
@@ -51,6 +58,44 @@ def _layout(reader, path: Path) -> dict:
             "frame_words": 4 * points + analog_words, "frames": frames, "first_frame": first,
             "start": start, "dtype": np.dtype(f"{endian}{'f4' if is_float else 'i2'}"),
             "size": size, "mtime": os.stat(path).st_mtime_ns}
+
+
+def _parameter_end(path: Path, first_block: int) -> int:
+    """The byte offset just past the last parameter record (groups and parameters form a chain,
+    each record giving the offset of the next; the last gives 0 and is measured from its fields)."""
+    with open(path, "rb") as handle:
+        handle.seek(max(first_block - 1, 0) * 512)
+        data = handle.read(256 * 512)  # the parameter section is at most 255 blocks
+    pos = 4
+
+    def byte(i):
+        if i >= len(data):
+            raise InputError(path, "the parameter section runs past the end of the file")
+        return data[i]
+
+    while True:
+        count = abs(int(np.int8(np.uint8(byte(pos)))))
+        if count == 0:  # a terminating record
+            return (first_block - 1) * 512 + pos
+        ident = int(np.int8(np.uint8(byte(pos + 1))))
+        field = pos + 2 + count
+        step = int(np.frombuffer(bytes([byte(field), byte(field + 1)]), "<i2")[0])
+        if step == 0:  # the last record: its own length
+            q = field + 2
+            if ident > 0:  # a parameter: type, dimensions, data, then the description
+                size, dims = abs(int(np.int8(np.uint8(byte(q))))), byte(q + 1)
+                shape = [byte(q + 2 + d) for d in range(dims)]
+                q += 2 + dims + size * int(np.prod(shape))
+            q += 1 + byte(q)
+            return (first_block - 1) * 512 + q
+        if step < 0:
+            raise InputError(path, "a parameter record points backwards: the parameter section is corrupt")
+        pos = field + step
+
+
+def _text(value) -> str:
+    """A C3D string parameter: padded with spaces by the standard, with NULs by some writers."""
+    return str(value).replace("\x00", " ").strip()
 
 
 def _point_words(raw: bytes, lay: dict) -> np.ndarray:
@@ -76,14 +121,14 @@ def read(path: Path, rate=None) -> Recording:
         except Exception as exc:
             raise InputError(path, f"not a valid C3D file ({exc})") from None
         lay = _layout(reader, path)
-        labels = [str(label).strip() for label in reader.point_labels]
+        labels = [_text(label) for label in reader.point_labels]
         if len(labels) < lay["points"]:
             labels += [f"M{i + 1:03d}" for i in range(len(labels), lay["points"])]
         labels = [label or f"M{i + 1:03d}" for i, label in enumerate(labels[: lay["points"]])]
         point_rate = float(reader.point_rate)
         units = "mm"
         try:
-            units = reader.get("POINT:UNITS").string_value.strip() or "mm"
+            units = _text(reader.get("POINT:UNITS").string_value) or "mm"
         except Exception:
             pass
         handle.seek(lay["start"])
@@ -112,11 +157,12 @@ def _ieee_to_dec_bytes(values: np.ndarray) -> np.ndarray:
     return dec.reshape(-1)
 
 
-def write(recording: Recording, path: Path) -> None:
+def encode(recording: Recording) -> bytes:
+    """The source file's bytes with only the point words of filled (or removed) points replaced."""
     lay = recording.source
     src = Path(recording.path)
     if not isinstance(lay, dict) or "start" not in lay:
-        raise InputError(path, "a C3D file can only be written from a recording read from a C3D file")
+        raise InputError(recording.path, "a C3D file can only be written from a recording read from a C3D file")
     stat = os.stat(src)
     if stat.st_size != lay["size"] or stat.st_mtime_ns != lay["mtime"]:
         raise InputError(src, "changed on disk while it was being repaired")
@@ -136,8 +182,7 @@ def write(recording: Recording, path: Path) -> None:
             filled &= ~overflow
     frames, points = np.nonzero(filled | removed)
     if frames.size == 0:
-        Path(path).write_bytes(bytes(data))
-        return
+        return bytes(data)
     words = np.zeros((frames.size, 4))
     is_filled = filled[frames, points]
     words[is_filled, :3] = new[frames[is_filled], points[is_filled]]
@@ -153,4 +198,4 @@ def write(recording: Recording, path: Path) -> None:
     buffer = np.frombuffer(data, dtype=np.uint8)
     index = offsets[:, None] + np.arange(4 * item)[None, :]
     buffer[index] = encoded
-    Path(path).write_bytes(bytes(data))
+    return bytes(data)

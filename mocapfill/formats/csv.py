@@ -78,6 +78,11 @@ def read(path: Path, rate=None) -> Recording:
         cells.append(row)
     if header_tokens is not None and len(header_tokens) != width:
         raise InputError(path, f"the header has {len(header_tokens)} columns but the rows have {width}")
+    if _trailing_delimiter(header_tokens, cells):
+        # every line ends with the delimiter: an empty last column, not data (the writer keeps it)
+        width -= 1
+        cells = [row[:-1] for row in cells]
+        header_tokens = header_tokens[:-1] if header_tokens is not None else None
 
     leading = 0
     if header_tokens is not None:
@@ -95,7 +100,7 @@ def read(path: Path, rate=None) -> Recording:
         raise InputError(path, f"{width - leading} data columns is not a whole number of markers (X, Y, Z each)")
     data = numbers[:, leading:]
     n_markers = data.shape[1] // 3
-    labels = _labels(header_tokens[leading:] if header_tokens else None, n_markers)
+    labels = _labels(header_tokens[leading:] if header_tokens else None, n_markers, path, leading + 1)
 
     file_rate = None
     if leading:
@@ -114,15 +119,51 @@ def read(path: Path, rate=None) -> Recording:
     return Recording(data, labels, use_rate, "mm", "markers", source=source)
 
 
-def _labels(header: list[str] | None, n_markers: int) -> list[str]:
+def _trailing_delimiter(header: list[str] | None, cells: list[list[str]]) -> bool:
+    """Whether every line ends with one delimiter too many. With a header, its last cell is empty;
+    without one, the rows end in empty columns whose count is 1 more than a multiple of 3 (three
+    empty columns are a marker never seen, one more is the trailing delimiter)."""
+    if len(cells[0]) < 2:
+        return False
+    if header is not None:
+        return header[-1] == "" and all(row[-1] == "" for row in cells)
+    empty = 0
+    while empty < len(cells[0]) and all(row[-1 - empty] == "" for row in cells):
+        empty += 1
+    return empty % 3 == 1
+
+
+_AXIS_FIRST = re.compile(r"^([XYZxyz])[\s_:.\-]*(.+)$")
+
+
+def _triplet_name(triplet: list[str]) -> str | None:
+    """The marker named by three header cells, or None when they are not one marker's X, Y, Z:
+    `NAME_X NAME_Y NAME_Z` (also `NAME X`, `NAME:X`, `NAME.X`, `NAMEX`), `X_NAME Y_NAME Z_NAME`,
+    `NAME` followed by two empty cells, or `NAME` three times."""
+    if triplet[0] and triplet[1:] == ["", ""] or triplet[0] and triplet.count(triplet[0]) == 3:
+        return triplet[0]
+    for pattern, stem_group, axis_group in ((_AXIS, 1, 2), (_AXIS_FIRST, 2, 1)):
+        found = [pattern.match(tok) for tok in triplet]
+        if all(found):
+            stems = {f.group(stem_group).strip() for f in found}
+            axes = "".join(f.group(axis_group).upper() for f in found)
+            if len(stems) == 1 and axes == "XYZ" and stems != {""}:
+                return stems.pop()
+    return None
+
+
+def _labels(header: list[str] | None, n_markers: int, path=None, first_column: int = 1) -> list[str]:
     if header is None:
         return [f"M{m + 1:03d}" for m in range(n_markers)]
     labels = []
     for m in range(n_markers):
         triplet = header[3 * m: 3 * m + 3]
-        stems = [(_AXIS.match(tok).group(1) if _AXIS.match(tok) else tok) for tok in triplet]
-        stem = stems[0].strip() if stems[0].strip() else triplet[0]
-        labels.append(stem or f"M{m + 1:03d}")
+        name = _triplet_name(triplet)
+        if name is None:  # guessing which columns belong together would misread the data
+            a = first_column + 3 * m
+            raise InputError(path, f"header columns {a}-{a + 2} ({', '.join(repr(t) for t in triplet)}) are not "
+                                   f"one marker's X, Y and Z")
+        labels.append(name)
     seen = {}
     for i, label in enumerate(labels):  # duplicate names would make markers indistinguishable
         if label in seen:
@@ -137,10 +178,11 @@ def format_number(value: float) -> str:
     return "0" if text in ("-0", "") else text
 
 
-def write(recording: Recording, path: Path) -> None:
+def encode(recording: Recording) -> bytes:
+    """The file's bytes with only the changed cells replaced."""
     src = recording.source
     if not isinstance(src, dict) or "raw_cells" not in src:
-        raise InputError(path, "a CSV file can only be written from a recording read from CSV")
+        raise InputError(recording.path, "a CSV file can only be written from a recording read from CSV")
     lead = src["leading"]
     new, old = recording.values, recording.original
     changed = ~(np.isnan(new) & np.isnan(old)) & ~(new == old)
@@ -153,4 +195,4 @@ def write(recording: Recording, path: Path) -> None:
         i = src["rows_at"][r]
         ending = lines[i][len(lines[i].rstrip("\r\n")):]
         lines[i] = src["delimiter"].join(row) + ending
-    Path(path).write_text("".join(lines), encoding="utf-8", newline="")
+    return "".join(lines).encode("utf-8")

@@ -8,11 +8,14 @@
     attributes of /    layout = "mocapfill-recording", version = 1, rate (Hz, NaN if unknown),
                        units, kind, source (the file the values came from)
 
-Writing a recording read from HDF5 copies the source file and replaces /values only.
+Reading refuses any object stored outside the file (external links, virtual datasets, external
+raw storage): a recording is what its file holds, and nothing mocapfill writes can reach another
+file through it. Writing always makes a new file from memory: the layout above, with the other
+plain datasets and the attributes of the source carried over and /values replaced.
 """
 from __future__ import annotations
 
-import shutil
+import io
 from pathlib import Path
 
 import h5py
@@ -41,12 +44,36 @@ def _strings(dataset) -> list[str]:
     return [v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v) for v in dataset[()]]
 
 
+def _refuse_outside_storage(path, handle) -> None:
+    """Every object must live in this file: no external link, virtual dataset or external raw
+    storage (reading through them reads, and a copy would write, a file the user never named)."""
+    problems = []
+
+    def visit(name, link):
+        if isinstance(link, h5py.ExternalLink):
+            problems.append(f"/{name} is an external link to {link.filename}:{link.path}")
+            return
+        if isinstance(link, h5py.SoftLink):
+            return  # a path inside this file, checked where it points
+        obj = handle.get(name)
+        if isinstance(obj, h5py.Dataset):
+            if obj.is_virtual:
+                problems.append(f"/{name} is a virtual dataset (its data live in other files)")
+            elif obj.external:
+                problems.append(f"/{name} keeps its data in external files ({obj.external[0][0]!s})")
+
+    handle.visititems_links(visit)
+    if problems:
+        raise InputError(path, f"{problems[0]}; mocapfill reads only data stored in the file itself")
+
+
 def read(path: Path, rate=None) -> Recording:
     try:
         handle = h5py.File(path, "r")
     except OSError:
         raise InputError(path, "is not an HDF5 file") from None
     with handle:
+        _refuse_outside_storage(path, handle)
         for name in ("values", "labels"):
             if name not in handle or not isinstance(handle[name], h5py.Dataset):
                 raise InputError(path, f"has no /{name} dataset (not a mocapfill HDF5 recording)")
@@ -66,29 +93,48 @@ def read(path: Path, rate=None) -> Recording:
             raise InputError(path, f"/values has {shape[1]} columns for {len(labels)} labels of kind {kind}")
         file_rate = float(handle.attrs.get("rate", np.nan))
         units = str(handle.attrs.get("units", "mm"))
-        joints = _strings(handle["joint_of_channel"]) if "joint_of_channel" in handle else None
+        joints = None
+        if kind == "channels" and "joint_of_channel" in handle:
+            joints = _strings(handle["joint_of_channel"])
+            if len(joints) != shape[1]:
+                raise InputError(path, f"/joint_of_channel names {len(joints)} joints for {shape[1]} channels")
+        if not np.isfinite(file_rate) and "rate" in handle.attrs and not np.isnan(file_rate):
+            raise InputError(path, f"rate attribute {file_rate} is not a finite number")
+        # the other top-level plain datasets and the attributes travel to a written copy
+        extra = {name: handle[name][()] for name in handle
+                 if name not in ("values", "labels", "joint_of_channel") and isinstance(handle[name], h5py.Dataset)
+                 and handle[name].nbytes <= BIG}
+        attrs = {k: v for k, v in handle.attrs.items()}
     values[~np.isfinite(values)] = np.nan
     use_rate = file_rate if np.isfinite(file_rate) and file_rate > 0 else rate
-    return Recording(values, labels, use_rate, units, kind, source={"hdf5": str(path)},
+    return Recording(values, labels, use_rate, units, kind, source={"hdf5": str(path), "extra": extra, "attrs": attrs},
                      joint_of_channel=joints)
 
 
-def write(recording: Recording, path: Path, removed: np.ndarray | None = None) -> None:
+def encode(recording: Recording) -> bytes:
+    """A new file (built in memory) holding the recording; one read from HDF5 keeps its other
+    datasets and attributes, with /values replaced."""
     src = recording.source if isinstance(recording.source, dict) else {}
-    if "hdf5" in src and removed is None:
-        shutil.copyfile(src["hdf5"], path)
-        with h5py.File(path, "r+") as handle:
-            handle["values"][...] = recording.values
-        return
-    save(path, recording.values, recording.labels, recording.rate, recording.units, recording.kind,
-         source=recording.path, joint_of_channel=recording.joint_of_channel, removed=removed)
+    return to_bytes(recording.values, recording.labels, recording.rate, recording.units, recording.kind,
+                    source=recording.path, joint_of_channel=recording.joint_of_channel,
+                    extra=src.get("extra"), attrs=src.get("attrs"))
+
+
+def to_bytes(*args, **kwargs) -> bytes:
+    """save() into memory: the bytes of the file it would write."""
+    buffer = io.BytesIO()
+    save(buffer, *args, **kwargs)
+    return buffer.getvalue()
 
 
 def save(path, values, labels, rate, units, kind, source="", joint_of_channel=None, removed=None,
-         extra: dict | None = None) -> None:
-    """Write the layout above to `path` (not atomic by itself: callers use formats.atomic_path)."""
+         extra: dict | None = None, attrs: dict | None = None) -> None:
+    """Write the layout above to `path` or a binary file object (not atomic by itself: mocapfill
+    writes through to_bytes and formats.write_bytes)."""
     text = h5py.string_dtype("utf-8")
     with h5py.File(path, "w") as handle:
+        for key, value in (attrs or {}).items():
+            handle.attrs[key] = value
         handle.attrs["layout"] = LAYOUT
         handle.attrs["version"] = VERSION
         handle.attrs["rate"] = float(rate) if rate else np.nan
@@ -102,4 +148,5 @@ def save(path, values, labels, rate, units, kind, source="", joint_of_channel=No
         if removed is not None:
             handle.create_dataset("removed", data=np.asarray(removed, dtype=bool))
         for name, array in (extra or {}).items():
-            handle.create_dataset(name, data=array)
+            if name not in handle:
+                handle.create_dataset(name, data=array)

@@ -62,6 +62,9 @@ class Method:
     single_trial = False  # works on one trial at its native rate: repair skips segmenting/resampling
     independent_sequences = False  # each sequence's fill depends on that sequence alone (in data units)
     has_variance = False  # returns Completion.variance (posterior variances of the fills)
+    # working memory of a fit, in multiples of the float64 values it is given (a generous bound,
+    # checked before a fit starts so that a huge trial fails with a message, not by the OOM killer)
+    memory_factor = 40
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)

@@ -55,17 +55,23 @@ def gaps_of(missing: np.ndarray) -> list[tuple[int, int, int]]:
     return out
 
 
-def distance_spread(P: np.ndarray, max_frames: int = 1000) -> np.ndarray:
+def distance_spread(P: np.ndarray, max_frames: int = 1000, chunk_bytes: int = 64 * 2**20) -> np.ndarray:
     """Standard deviation over time of the distance between every two markers [M, M] (inf when
-    never seen together): small for markers on one rigid segment."""
+    never seen together): small for markers on one rigid segment. Computed a band of rows at a
+    time, so the frames x markers x markers differences never take more than `chunk_bytes`."""
     step = max(1, int(np.ceil(len(P) / max_frames)))
     S = P[::step]
-    d = np.linalg.norm(S[:, :, None] - S[:, None], axis=3)
-    seen = np.isfinite(d)
-    count = seen.sum(axis=0)
-    mean = np.where(seen, d, 0.0).sum(axis=0) / np.maximum(count, 1)
-    var = np.where(seen, (d - mean) ** 2, 0.0).sum(axis=0) / np.maximum(count, 1)
-    return np.where(count >= 3, np.sqrt(var), np.inf)
+    T, M = S.shape[:2]
+    out = np.empty((M, M))
+    rows = max(1, chunk_bytes // max(1, T * M * 3 * 8))
+    for a in range(0, M, rows):
+        d = np.linalg.norm(S[:, a:a + rows, None] - S[:, None], axis=3)  # [T, rows, M]
+        seen = np.isfinite(d)
+        count = seen.sum(axis=0)
+        mean = np.where(seen, d, 0.0).sum(axis=0) / np.maximum(count, 1)
+        var = np.where(seen, (d - mean) ** 2, 0.0).sum(axis=0) / np.maximum(count, 1)
+        out[a:a + rows] = np.where(count >= 3, np.sqrt(var), np.inf)
+    return out
 
 
 def weighted_kabsch(template: np.ndarray, clouds: np.ndarray, weights: np.ndarray):
@@ -169,6 +175,15 @@ def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
     return np.einsum("tij,tj->ti", R[in_gap], bridge) + c[in_gap], local, a
 
 
+# past WHOLE_TRIAL markers a trial is filled one neighbourhood at a time: blocks of at most CORE
+# markers that lie together, each filled with the markers nearest it (NEAREST per core marker and
+# the HALO nearest the block's centre) and keeping the fills of its own markers. The cost is then
+# linear in the number of markers (benchmarks/bench_markers.py); a whole-trial fill grows with
+# the cube (every gapped marker's PCA spans every marker).
+WHOLE_TRIAL = 96
+CORE, NEAREST, HALO = 16, 4, 32
+
+
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
@@ -178,11 +193,61 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     (on HDM_mm with every marker losing half its frames: 44 % of the missing values in the first
     pass, all of them in the second). A gap still without neighbours gets the line across it."""
     X = np.asarray(X, dtype=np.float64)
+    args = (neighbours, power, reach_factor, pca, weighting, passes, factors)
+    if X.shape[1] // 3 > WHOLE_TRIAL:
+        return _by_neighbourhood(X, *args)
+    return _fill_whole(X, *args)
+
+
+def _by_neighbourhood(X: np.ndarray, *args) -> LocalFill:
+    """local_fill of a trial with many markers, neighbourhood by neighbourhood (see WHOLE_TRIAL)."""
+    from scipy.spatial import cKDTree
+    F, C = X.shape
+    M = C // 3
+    P = X.reshape(F, M, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    placed = np.flatnonzero(seen.any(axis=0))  # a marker never seen has no place to be near
+    centre = np.zeros((M, 3))
+    centre[placed] = np.array([P[seen[:, m], m].mean(axis=0) for m in placed]) if placed.size else centre[placed]
+    values = X.copy()
+    sd = np.where(np.isnan(X), np.nan, 0.0)
+    if placed.size:
+        tree = cKDTree(centre[placed])
+        for core in _spatial_blocks(centre, placed, CORE):
+            if seen[:, core].all():
+                continue
+            _, near = tree.query(centre[core], k=min(NEAREST + 1, placed.size))
+            _, halo = tree.query(centre[core].mean(axis=0), k=min(HALO, placed.size))
+            members = list(core) + [m for m in dict.fromkeys(placed[np.r_[np.ravel(near), np.ravel(halo)]].tolist())
+                                    if m not in set(core)]
+            cols = np.concatenate([np.arange(3 * m, 3 * m + 3) for m in members])
+            part = _fill_whole(X[:, cols], *args)
+            own = slice(0, 3 * len(core))  # the core's markers come first
+            core_cols = cols[own]
+            values[:, core_cols] = part.values[:, own]
+            sd[:, core_cols] = part.sd[:, own]
+    return LocalFill(values, sd, *_gap_counts(X, values))
+
+
+def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[np.ndarray]:
+    """Split `markers` into blocks of at most `size` that lie together: halve along the axis of
+    largest extent of their mean positions until each part is small enough (a k-d split)."""
+    if len(markers) <= size:
+        return [markers]
+    axis = int(np.argmax(np.ptp(centre[markers], axis=0)))
+    order = markers[np.argsort(centre[markers, axis], kind="stable")]
+    half = len(order) // 2
+    return _spatial_blocks(centre, order[:half], size) + _spatial_blocks(centre, order[half:], size)
+
+
+def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
+                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0) -> LocalFill:
+    """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
         # frames where nothing is seen carry no neighbours: fill the others, then each coordinate
         # of an empty frame by the line between the frames around it
-        inner = local_fill(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors)
+        inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors)
         values = np.full(X.shape, np.nan)
         values[~empty] = inner.values
         sd = np.full(X.shape, np.nan)
@@ -369,6 +434,7 @@ class Local(Method):
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
+    memory_factor = 16  # values, sd, two passes' copies; neighbourhoods and distance bands are bounded
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
                  weighting: str = "marker", factors: int = 0):
