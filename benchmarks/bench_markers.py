@@ -73,6 +73,8 @@ def main():
     parser.add_argument("--timeout", type=float, default=600.0)
     parser.add_argument("--out", default=None, help="Also write DIR/summary.md.")
     args = parser.parse_args()
+    from mocapfill.report import provenance
+    made_by = provenance(["local"])  # before the runs: the code that is measured
     lines = []
 
     def say(text):
@@ -109,12 +111,11 @@ def main():
             say(f"target: 3000 markers x 300 frames in under 60 s: {t:.1f} s, "
                 f"{'met' if t < 60 else 'missed'}")
     if args.out:
-        from mocapfill.report import provenance
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
         command = "python benchmarks/bench_markers.py " + " ".join(sys.argv[1:])
         text = ["# Repair cost against the number of markers", "", "```", command, "```", "",
-                *provenance(["local"]), "", "```", *lines, "```", ""]
+                *made_by, "", "```", *lines, "```", ""]
         (out / "summary.md").write_text("\n".join(text))
 
 
