@@ -66,6 +66,20 @@ def parse_params(pairs: tuple[str, ...]) -> list[tuple[str, str]]:
     return out
 
 
+def parse_length(text: str | None) -> tuple | None:
+    """--max-gap: '120' (frames) or '1.5s' (seconds) as (length, unit)."""
+    if text is None:
+        return None
+    body, unit = (text[:-1], "s") if text.strip().lower().endswith("s") else (text, "frames")
+    try:
+        length = float(body) if unit == "s" else int(body)
+    except ValueError:
+        raise UsageError(f"--max-gap {text!r}: expected frames (120) or seconds (1.5s)") from None
+    if not length > 0:
+        raise UsageError(f"--max-gap {text!r}: must be positive")
+    return (length, unit)
+
+
 class Group(click.Group):
     def invoke(self, ctx):
         try:
@@ -204,10 +218,14 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
               help="Leave a value missing rather than write a fill whose posterior sd (data units) exceeds X.")
 @click.option("--no-plots", is_flag=True, help="Do not draw DIR/<stem>.png per file.")
 @click.option("--validate/--no-validate", default=True, show_default=True,
-              help="Hide ~3% of the observed values in gap-shaped segments and report the error on them.")
+              help="Refit with ~3% of the observed values hidden in gap-shaped segments and report the error on them.")
+@click.option("--max-gap", default=None, metavar="LENGTH",
+              help="Leave gaps longer than LENGTH missing: frames, or seconds with an s suffix (1.5s).")
+@click.option("--ends", type=click.Choice(["fill", "leave"]), default="fill", show_default=True,
+              help="Fill the gaps that touch the first or last frame (from the other markers), or leave them.")
 @rate_option
 def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, seed, jobs, scheduler,
-           common_markers, per_file, skip_existing, max_sd, no_plots, validate, rate):
+           common_markers, per_file, skip_existing, max_sd, no_plots, validate, max_gap, ends, rate):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
     from . import pipeline
     from .repair import DEFAULT_METHOD, REPAIR_PROCESSING, RepairOptions, estimate_text, run
@@ -219,7 +237,7 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
                             else REPAIR_PROCESSING,
                             seed=seed, rate=rate, common_markers=common_markers, per_file=per_file, jobs=jobs,
                             skip_existing=skip_existing, scheduler=scheduler, max_sd=max_sd, plots=not no_plots,
-                            validate=validate)
+                            validate=validate, max_gap=parse_length(max_gap), ends=ends)
     if max_sd is not None and not max_sd > 0:
         raise UsageError("--max-sd must be positive")
     report = run(expand_paths(files), out_dir, options, progress=Progress("repair"))
@@ -300,6 +318,47 @@ def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, 
     from .report import render_summary
     click.echo(render_summary(summary), nl=False)
     click.echo(f"results in {out_dir}/results.csv, summary.md, summary.json, rmse_vs_ratio.png")
+
+
+@main.command()
+@click.argument("truth")
+@click.argument("repaired", nargs=-1, required=True)
+@click.option("--json", "as_json", is_flag=True, help="One JSON document instead of text.")
+@rate_option
+def score(truth, repaired, as_json, rate):
+    """RMSE of repaired files over the values `mask` removed (TRUTH.h5), per gap-length bin."""
+    from . import formats
+    from .damage import read_truth
+    from .scoring import score as score_of
+    values, removed = read_truth(truth)
+    entries, failed = [], 0
+    for p in expand_paths(repaired):
+        try:
+            r = formats.read(p, rate=rate)
+            if r.values.shape != values.shape:
+                raise UsageError(f"{p}: {r.values.shape[0]} frames x {r.values.shape[1]} channels, but {truth} "
+                                 f"holds {values.shape[0]} x {values.shape[1]}: not a repair of that recording")
+            entries.append({"path": p, "units": r.units, **score_of(values, removed, r.values, r.unit_groups("marker"))})
+        except MocapfillError as exc:
+            entries.append({"path": p, "error": str(exc)})
+            failed += 1
+    if as_json:
+        click.echo(json.dumps({"truth": truth, "files": entries}, indent=2))
+    else:
+        for e in entries:
+            if "error" in e:
+                continue
+            def text(part, units=e["units"]):
+                rmse = "n/a" if part["rmse"] is None else f"{part['rmse']:.4g} {units}"
+                return rmse + (f" ({part['unfilled']} unfilled)" if part["unfilled"] else "")
+            bins = "; ".join(f"gaps of {label} frames {text(b)} over {b['values']} values in {b['gaps']} gaps"
+                             for label, b in e["bins"].items() if b["values"])
+            click.echo(f"{e['path']}: RMSE {text(e)} over {e['values']} removed values; {bins}")
+    for e in entries:
+        if "error" in e:
+            click.echo(f"mocapfill: {e['error']}", err=True)
+    if failed:
+        sys.exit(EXIT_INPUT if failed == len(entries) else EXIT_PARTIAL)
 
 
 @main.command("methods")

@@ -81,10 +81,14 @@ def run(paths: list[str], out_dir, options: MaskOptions) -> list[dict]:
 def read_truth(path) -> tuple[np.ndarray, np.ndarray]:
     """(values, removed) from a truth file written by `mask`."""
     import h5py
+    from .errors import InputError
     formats.check_readable(path)
     try:
         with h5py.File(path, "r") as handle:
-            return handle["values"][()], handle["removed"][()].astype(bool)
-    except (OSError, KeyError):
-        from .errors import InputError
+            hdf5.refuse_outside_storage(path, handle)
+            values, removed = handle["values"][()], handle["removed"][()].astype(bool)
+    except (OSError, KeyError, TypeError, ValueError):
         raise InputError(path, "is not a mocapfill truth file (/values and /removed)") from None
+    if values.ndim != 2 or values.shape != removed.shape:
+        raise InputError(path, f"/values {values.shape} and /removed {removed.shape} do not match")
+    return values, removed

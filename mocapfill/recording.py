@@ -80,8 +80,10 @@ class Recording:
         if self.kind == "markers":
             return [np.arange(3 * m, 3 * m + 3) for m in range(len(self.labels))]
         joints = self.joint_of_channel or list(self.labels)
-        order = list(dict.fromkeys(joints))
-        return [np.array([c for c, j in enumerate(joints) if j == name]) for name in order]
+        channels_of: dict[str, list[int]] = {}  # in order of first appearance, one pass
+        for c, j in enumerate(joints):
+            channels_of.setdefault(j, []).append(c)
+        return [np.array(cols) for cols in channels_of.values()]
 
     @property
     def missing(self) -> np.ndarray:

@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, formats, methods, parallel, pipeline
+from . import __version__, formats, methods, parallel, pipeline, scoring
 from .errors import InternalError, MocapfillError, UsageError
 from .outputs import (blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_png,
                       write_text)
-from .recording import Recording
+from .recording import Recording, runs_of_true
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,8 @@ class FileResult:
     plot: str | None = None  # DIR/<stem>.png
     validation: dict | None = None  # RMSE on observed values hidden from the fit (--validate)
     group: int | None = None  # the files of one group (one marker set) are fitted jointly
+    limited: dict | None = None  # values left missing by --max-gap and --ends leave
+    bins: dict | None = None  # per gap-length bin: gaps, values missing, filled, mean sd, validation RMSE
 
 
 # how `repair` cuts trials for the joint (multi-sequence) methods unless told otherwise: 2-s
@@ -64,6 +66,8 @@ class RepairOptions:
     max_sd: float | None = None  # leave a fill missing when its posterior sd (data units) exceeds this
     plots: bool = True  # DIR/<stem>.png per file
     validate: bool = True  # hide a few percent of the observed values and report the error on them
+    max_gap: tuple | None = None  # (length, "frames" | "s"): longer gaps are left missing
+    ends: str = "fill"  # "leave": gaps that touch the first or last frame are left missing
 
 
 # --validate hides about this fraction of the observed values, in gaps shaped like the file's own
@@ -138,12 +142,19 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
         if absent:
             values, sd, said = _from_donors(r, values, sd, absent, (donors or {}).get(p, {}), options.rate)
             result.note = said
+        limited = _limited(r, options)
+        if limited:
+            values = np.where(limited["mask"], np.nan, values)
+            sd = None if sd is None else np.where(limited["mask"], np.nan, sd)
+            result.limited = {k: v for k, v in limited.items() if k != "mask"}
+            result.note = "; ".join(x for x in (result.note, _limited_text(result.limited, options)) if x)
         if sd is not None and options.max_sd is not None:
             withhold = np.isnan(r.values) & (sd > options.max_sd)
             values = np.where(withhold, np.nan, values)
             sd = np.where(withhold, np.nan, sd)
             result.withheld = int(withhold.sum())
         _count(r, values, result)
+        result.bins = _bins(r, values, sd, result.validation)
         if result.left_missing and note:
             result.note = "; ".join(x for x in (result.note, note) if x)
         if result.withheld:
@@ -283,8 +294,71 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
     return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
 
 
+def max_gap_frames(max_gap: tuple | None, recording: Recording) -> int | None:
+    """--max-gap in frames for this recording (seconds need its rate)."""
+    if max_gap is None:
+        return None
+    length, unit = max_gap
+    if unit == "frames":
+        return int(length)
+    return int(round(length * pipeline.require_rate(recording, "--max-gap is in seconds")))
+
+
+def _limited(recording: Recording, options: RepairOptions) -> dict | None:
+    """The missing values that --max-gap (gaps longer than it) and --ends leave (gaps touching the
+    first or last frame) keep missing, and how many of each."""
+    longest = max_gap_frames(options.max_gap, recording)
+    if longest is None and options.ends == "fill":
+        return None
+    missing = np.isnan(recording.values)
+    mask = np.zeros(missing.shape, dtype=bool)
+    counts = {"max_gap": 0, "ends": 0, "gaps": 0}
+    for cols in recording.unit_groups("marker"):
+        for start, stop in runs_of_true(missing[:, cols].any(axis=1)):
+            at_end = start == 0 or stop == recording.frames
+            reason = ("ends" if options.ends == "leave" and at_end else
+                      "max_gap" if longest is not None and stop - start > longest else None)
+            if reason:
+                block = missing[start:stop, cols]
+                mask[start:stop, cols] |= block
+                counts[reason] += int(block.sum())
+                counts["gaps"] += 1
+    return {**counts, "mask": mask} if mask.any() else None
+
+
+def _limited_text(limited: dict, options: RepairOptions) -> str:
+    said = []
+    if limited["max_gap"]:
+        length, unit = options.max_gap
+        said.append(f"{limited['max_gap']} values in gaps longer than --max-gap {length:g}{'s' if unit == 's' else ''} "
+                    f"left missing")
+    if limited["ends"]:
+        said.append(f"{limited['ends']} values in gaps at the trial's ends left missing (--ends leave)")
+    return "; ".join(said)
+
+
+def _bins(recording: Recording, values: np.ndarray, sd: np.ndarray | None, validation: dict | None) -> dict:
+    """Per gap-length bin of the file's own gaps: how many gaps and missing values, how many were
+    filled, their mean sd, and the --validate RMSE of hidden values in gaps of that length."""
+    groups = recording.unit_groups("marker")
+    missing = np.isnan(recording.values)
+    lengths = scoring.gap_lengths(missing, groups)
+    gaps = scoring.count_gaps(missing, groups)
+    checked = (validation or {}).get("bins", {})
+    out = {}
+    for label, mask in scoring.bin_of(lengths):
+        filled = mask & np.isfinite(values)
+        mean_sd = float(np.mean(sd[filled])) if sd is not None and filled.any() else None
+        out[label] = {"gaps": gaps[label], "missing": int(mask.sum()), "filled": int(filled.sum()),
+                      "mean_sd": None if mean_sd is None else round(mean_sd, 6),
+                      "validation_rmse": checked.get(label)}
+    return out
+
+
 def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) -> dict:
-    """RMSE of the fills of the hidden observed values, in data units, per file and per marker."""
+    """RMSE of the fills of the hidden observed values, in data units, per file, per marker and
+    per gap-length bin (the length of the gap the hidden value lay in, real gaps beside it
+    included: that is the gap the fit saw)."""
     diff = filled - recording.values
     errors = diff[hidden]
     done = errors[~np.isnan(errors)]
@@ -294,9 +368,16 @@ def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) ->
         e = e[~np.isnan(e)]
         if e.size:
             per_marker[name] = round(float(np.sqrt(np.mean(e ** 2))), 6)
+    lengths = scoring.gap_lengths(hidden | np.isnan(recording.values), recording.unit_groups("marker"))
+    bins = {}
+    for label, mask in scoring.bin_of(lengths):
+        e = diff[mask & hidden]
+        e = e[~np.isnan(e)]
+        if e.size:
+            bins[label] = round(float(np.sqrt(np.mean(e ** 2))), 6)
     return {"rmse": round(float(np.sqrt(np.mean(done ** 2))), 6) if done.size else None,
             "values": int(hidden.sum()), "filled": int(done.size), "units": recording.units,
-            "per_marker": per_marker}
+            "per_marker": per_marker, "bins": bins}
 
 
 def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dict:
@@ -387,6 +468,8 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
             "seed": options.seed,
             "processing": dataclasses.asdict(options.processing),
             "max_sd": options.max_sd,
+            "max_gap": None if options.max_gap is None else {"length": options.max_gap[0], "unit": options.max_gap[1]},
+            "ends": options.ends,
             "validate": options.validate,
             "seconds": round(time.time() - started, 3),
             "files": [{**dataclasses.asdict(results[p]),
@@ -437,7 +520,8 @@ def fill_fingerprint(digests: list[str], options: RepairOptions) -> str:
 def output_fingerprint(fill: str, index: int, options: RepairOptions) -> str:
     """What one file's outputs depend on: its group's fill, its place there, and the options that
     act after the fit (--max-sd, plots)."""
-    return _sha({"fill": fill, "index": index, "max_sd": options.max_sd, "plots": options.plots})
+    return _sha({"fill": fill, "index": index, "max_sd": options.max_sd, "plots": options.plots,
+                 "max_gap": options.max_gap, "ends": options.ends})
 
 
 def _sha(what) -> str:
@@ -608,6 +692,18 @@ def render_markdown(report: dict) -> str:
         estimate = estimate_text(f)
         lines.append(f"| {f['input']} | {out} | {f['frames']} | {f['missing_before']} | {f['filled']} | "
                      f"{f['left_missing']} | {estimate} | {status} |")
+    binned = [f for f in report["files"] if f.get("bins") and any(b["missing"] for b in f["bins"].values())]
+    if binned:
+        lines += ["", "## Gaps by length", "",
+                  "| input | gap length (frames) | gaps | values missing | filled | mean sd | validation RMSE |",
+                  "|---|---|---:|---:|---:|---:|---:|"]
+        for f in binned:
+            for label, b in f["bins"].items():
+                if b["missing"] or b["validation_rmse"] is not None:
+                    sd = "" if b["mean_sd"] is None else f"{b['mean_sd']:.4g}"
+                    check = "" if b["validation_rmse"] is None else f"{b['validation_rmse']:.4g}"
+                    lines.append(f"| {Path(f['input']).name} | {label} | {b['gaps']} | {b['missing']} | {b['filled']} | "
+                                 f"{sd} | {check} |")
     if any(f.get("validation") for f in report["files"]):
         lines += ["", "Estimated RMSE: the error of the fills of about 3 % of the observed values, hidden from the "
                   "fit in gap-shaped segments (`--validate`); per marker in report.json."]

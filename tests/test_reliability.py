@@ -591,3 +591,113 @@ def test_a_trial_with_many_markers_is_filled_by_neighbourhoods_as_well_as_whole(
     assert np.isfinite(parts.values).all() and np.array_equal(parts.values[~removed], truth[~removed])
     assert (parts.sd[removed] > 0).all() and (parts.sd[~removed] == 0).all()
     assert err["parts"] < 1.5 * err["whole"], err
+
+
+# --- fills a user can trust (issue 21, the parts done so far) ----------------------------------------
+
+def test_validate_never_changes_the_written_fills_on_a_real_trial(tmp_path):
+    """03_rolling's real occlusions: --validate and --no-validate write the same bytes."""
+    src = fixture("rolling_200.c3d")
+    for flag in ("--validate", "--no-validate"):
+        r = run_cli("repair", src, "-o", tmp_path / flag.strip("-"), flag, "--no-plots")
+        assert r.returncode == 0, r.stderr
+    assert digest(tmp_path / "validate" / "rolling_200.c3d") == digest(tmp_path / "no-validate" / "rolling_200.c3d")
+    report = json.loads((tmp_path / "validate" / "report.json").read_text())
+    assert report["files"][0]["validation"]["rmse"] > 0
+
+
+@pytest.mark.parametrize("method", ["local", "pmm", "kalman", "spline"])
+def test_every_single_trial_method_gives_a_file_the_same_bytes_alone_and_in_a_batch(tmp_path, method):
+    gait = tmp_path / "gait.csv"
+    shutil.copyfile(fixture("gait-raw.csv"), gait)
+    rolling = fixture("rolling_200.c3d")
+    args = ["--method", method, "--rate", "100", "--no-plots"]
+    assert run_cli("repair", gait, *args, "-o", tmp_path / "alone").returncode == 0
+    assert run_cli("repair", rolling, gait, *args, "-o", tmp_path / "batch").returncode in (0, 1)
+    assert digest(tmp_path / "alone" / "gait.csv") == digest(tmp_path / "batch" / "gait.csv")
+
+
+def test_score_gives_the_rmse_over_the_removed_values_per_gap_length(tmp_path):
+    from mocapfill.scoring import GAP_BINS
+    r = run_cli("mask", fixture("hdm_mm_200.c3d"), "-o", tmp_path / "m", "--ratio", "0.4", "--units-frac", "0.3")
+    assert r.returncode == 0, r.stderr
+    assert run_cli("repair", tmp_path / "m" / "hdm_mm_200.c3d", "-o", tmp_path / "r", "--no-plots").returncode == 0
+    with h5py.File(tmp_path / "m" / "hdm_mm_200.truth.h5") as f:
+        truth, removed = f["values"][()], f["removed"][()]
+    repaired = formats.read(tmp_path / "r" / "hdm_mm_200.c3d").values
+    expected = np.sqrt(np.mean((repaired[removed] - truth[removed]) ** 2))
+    out = run_cli("score", tmp_path / "m" / "hdm_mm_200.truth.h5", tmp_path / "r" / "hdm_mm_200.c3d",
+                  tmp_path / "m" / "hdm_mm_200.c3d", "--json")
+    assert out.returncode == 0, out.stderr
+    files = json.loads(out.stdout)["files"]
+    assert files[0]["rmse"] == pytest.approx(expected, rel=1e-12) and files[0]["values"] == int(removed.sum())
+    assert files[1]["rmse"] is None and files[1]["unfilled"] == int(removed.sum())  # the damaged copy
+    bins = files[0]["bins"]
+    assert sum(b["values"] for b in bins.values()) == int(removed.sum()) and list(bins) == [b[0] for b in GAP_BINS]
+    # a bin's RMSE is over the values of the gaps of that length: check one by hand
+    marker = int(np.flatnonzero(removed.any(axis=0))[0]) // 3
+    gap = removed[:, 3 * marker]
+    start = int(np.flatnonzero(gap)[0])
+    stop = start + int(np.argmin(gap[start:])) if not gap[start:].all() else len(gap)
+    label = next(b[0] for b in GAP_BINS if stop - start >= b[1] and (b[2] is None or stop - start < b[2]))
+    assert bins[label]["gaps"] >= 1 and bins[label]["values"] >= 3 * (stop - start)
+    text = run_cli("score", tmp_path / "m" / "hdm_mm_200.truth.h5", tmp_path / "r" / "hdm_mm_200.c3d")
+    assert text.returncode == 0 and f"RMSE {expected:.4g} mm" in text.stdout
+    wrong = run_cli("score", tmp_path / "m" / "hdm_mm_200.truth.h5", fixture("gait-raw.csv"))
+    assert "not a repair of that recording" in one_line(wrong, "gait-raw.csv")
+
+
+def test_max_gap_and_ends_leave_those_gaps_as_the_source_had_them(tmp_path):
+    from mocapfill.recording import runs_of_true
+    src = fixture("rolling_200.c3d")
+    rec = formats.read(src)
+    r = run_cli("repair", src, "-o", tmp_path / "out", "--max-gap", "40", "--ends", "leave", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    out = formats.read(tmp_path / "out" / "rolling_200.c3d")
+    missing = np.isnan(rec.values).reshape(rec.frames, -1, 3).any(axis=2)
+    left = np.isnan(out.values).reshape(rec.frames, -1, 3).any(axis=2)
+    expected_left = np.zeros_like(missing)
+    for m in range(missing.shape[1]):
+        for a, b in runs_of_true(missing[:, m]):
+            if a == 0 or b == rec.frames or b - a > 40:
+                expected_left[a:b, m] = True
+    assert np.array_equal(left, expected_left) and expected_left.any() and (missing & ~expected_left).any()
+    # a point left missing keeps the source's bytes (its negative residual): only filled points changed
+    lay = rec.source
+    item = lay["dtype"].itemsize
+    a = np.frombuffer(src.read_bytes(), np.uint8)
+    b = np.frombuffer((tmp_path / "out" / "rolling_200.c3d").read_bytes(), np.uint8)
+    frames, points = np.nonzero(expected_left)
+    offsets = lay["start"] + (frames * lay["frame_words"] + 4 * points) * item
+    words = (offsets[:, None] + np.arange(4 * item)).ravel()
+    assert np.array_equal(a[words], b[words])
+    entry = json.loads((tmp_path / "out" / "report.json").read_text())["files"][0]
+    assert entry["limited"]["max_gap"] + entry["limited"]["ends"] == int(np.isnan(out.values).sum())
+    assert "--max-gap 40" in entry["note"] and "--ends leave" in entry["note"]
+    # in CSV, a cell left missing keeps its token
+    gait = tmp_path / "gait.csv"
+    shutil.copyfile(fixture("gait-raw.csv"), gait)
+    r = run_cli("repair", gait, "-o", tmp_path / "g", "--rate", "100", "--max-gap", "0.1s", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    before, after = gait.read_text().splitlines(), (tmp_path / "g" / "gait.csv").read_text().splitlines()
+    kept = formats.read(tmp_path / "g" / "gait.csv", rate=100).values
+    for row in np.flatnonzero(np.isnan(kept).any(axis=1)):
+        cells_before, cells_after = before[row].split(","), after[row].split(",")
+        for c in np.flatnonzero(np.isnan(kept[row])):
+            assert cells_after[c] == cells_before[c]
+    assert run_cli("repair", gait, "-o", tmp_path / "bad", "--max-gap", "-3").returncode == 2
+
+
+def test_max_sd_with_the_default_method_leaves_exactly_the_uncertain_fills(tmp_path):
+    src = fixture("rolling_200.c3d")
+    assert run_cli("repair", src, "-o", tmp_path / "all", "--no-plots").returncode == 0
+    sd = formats.read(tmp_path / "all" / "rolling_200.uncertainty.h5").values
+    gaps = np.isnan(formats.read(src).values)
+    limit = float(np.median(sd[gaps]))
+    assert run_cli("repair", src, "-o", tmp_path / "cap", "--no-plots", "--max-sd", limit).returncode == 0
+    capped = formats.read(tmp_path / "cap" / "rolling_200.c3d").values
+    withheld = (gaps & (sd > limit)).reshape(len(sd), -1, 3).any(axis=2)
+    assert withheld.any() and np.isnan(capped.reshape(len(sd), -1, 3)[withheld]).all()
+    full = formats.read(tmp_path / "all" / "rolling_200.c3d").values
+    keep = ~np.repeat(withheld, 3, axis=1)
+    assert np.array_equal(capped[keep], full[keep], equal_nan=True)

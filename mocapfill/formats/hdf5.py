@@ -44,7 +44,7 @@ def _strings(dataset) -> list[str]:
     return [v.decode("utf-8", "replace") if isinstance(v, bytes) else str(v) for v in dataset[()]]
 
 
-def _refuse_outside_storage(path, handle) -> None:
+def refuse_outside_storage(path, handle) -> None:
     """Every object must live in this file: no external link, virtual dataset or external raw
     storage (reading through them reads, and a copy would write, a file the user never named)."""
     problems = []
@@ -73,7 +73,7 @@ def read(path: Path, rate=None) -> Recording:
     except OSError:
         raise InputError(path, "is not an HDF5 file") from None
     with handle:
-        _refuse_outside_storage(path, handle)
+        refuse_outside_storage(path, handle)
         for name in ("values", "labels"):
             if name not in handle or not isinstance(handle[name], h5py.Dataset):
                 raise InputError(path, f"has no /{name} dataset (not a mocapfill HDF5 recording)")

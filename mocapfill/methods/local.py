@@ -89,6 +89,24 @@ def weighted_kabsch(template: np.ndarray, clouds: np.ndarray, weights: np.ndarra
     return R, centre
 
 
+def kabsch_per_frame(template: np.ndarray, clouds: np.ndarray, weights: np.ndarray):
+    """weighted_kabsch with a weight per frame and point (0 where a point is not seen there):
+    rotations R [T, 3, 3], centres c [T, 3] and template centres c0 [T, 3] with
+    clouds[t] ~ c[t] + R[t] (template - c0[t]) over the points weighted in frame t."""
+    w = weights / weights.sum(axis=1, keepdims=True)
+    c0 = w @ template
+    a = template[None] - c0[:, None]
+    x = np.where(w[..., None] > 0, clouds, 0.0)
+    centre = np.einsum("tk,tkj->tj", w, x)
+    b = x - centre[:, None]
+    H = np.einsum("tk,tki,tkj->tij", w, a, b)
+    U, _, Vt = np.linalg.svd(H)
+    flip = np.ones((len(clouds), 3))
+    flip[:, 2] = np.sign(np.linalg.det(U @ Vt))  # a rotation, never a reflection
+    R = np.einsum("tji,tj,tkj->tik", Vt, flip, U)
+    return R, centre, c0
+
+
 def _bridge_fill(r: np.ndarray, s: int, e: int) -> np.ndarray | None:
     """The correction across frames s..e-1: linear between the last known r before the gap and the
     first after it (r[s-1] and r[e] when known, so the fill meets the data), held at a trial end;
@@ -184,8 +202,45 @@ WHOLE_TRIAL = 96
 CORE, NEAREST, HALO = 16, 4, 32
 
 
+def _template(P, seen, spread, floor, i, s, e, reach, power, partners: int = 8):
+    """Marker i carried through a gap on whichever of its most rigid partners are seen at each
+    frame (at least three): its position beside them at the seen frame nearest the gap where the
+    most of them are seen, moved with them (weighted Kabsch per frame). For long gaps, where no
+    neighbour set is seen throughout, this keeps the body's shape where the PCA and the line do
+    not. Returns (fill [L, 3], the residual observed - placed over the window, window start)."""
+    F, M = seen.shape
+    candidates = np.flatnonzero(np.isfinite(spread[i]) & (np.arange(M) != i))
+    if candidates.size < 3:
+        return None
+    chosen = candidates[np.argsort(spread[i, candidates], kind="stable")[:partners]]
+    counts = np.where(seen[:, i], seen[:, chosen].sum(axis=1), 0)
+    if counts.max() < 3:
+        return None
+    refs = np.flatnonzero(counts == counts.max())
+    t0 = refs[np.argmin(np.minimum(np.abs(refs - s), np.abs(refs - (e - 1))))]
+    chosen = chosen[seen[t0, chosen]]
+    a, b = max(0, s - reach), min(F, e + reach)
+    visible = seen[a:b][:, chosen]
+    ok = visible.sum(axis=1) >= 3
+    if not ok[s - a:e - a].any():
+        return None
+    weights = visible[ok] / np.maximum(spread[i, chosen], floor)[None] ** power
+    R, c, c0 = kabsch_per_frame(P[t0, chosen], P[a:b][ok][:, chosen], weights)
+    placed = np.full((b - a, 3), np.nan)
+    placed[ok] = np.einsum("tij,tj->ti", R, P[t0, i][None] - c0) + c
+    rows = np.flatnonzero(ok)
+    for k in range(3):  # frames with fewer than three partners seen: the line between placed frames
+        placed[:, k] = np.interp(np.arange(b - a), rows, placed[rows, k])
+    residual = P[a:b, i] - placed  # NaN in the gap and wherever i is not seen
+    correction = _bridge_fill(residual, s - a, e - a)  # meets the data at both ends of the gap
+    if correction is None:
+        return None
+    return placed[s - a:e - a] + correction, residual, a
+
+
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
-               pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0) -> LocalFill:
+               pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
+               template: bool = False) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
 
     Where markers are missing at once (heavy damage), a gap may have no three neighbours
@@ -193,7 +248,7 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     (on HDM_mm with every marker losing half its frames: 44 % of the missing values in the first
     pass, all of them in the second). A gap still without neighbours gets the line across it."""
     X = np.asarray(X, dtype=np.float64)
-    args = (neighbours, power, reach_factor, pca, weighting, passes, factors)
+    args = (neighbours, power, reach_factor, pca, weighting, passes, factors, template)
     if X.shape[1] // 3 > WHOLE_TRIAL:
         return _by_neighbourhood(X, *args)
     return _fill_whole(X, *args)
@@ -241,13 +296,14 @@ def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[
 
 
 def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
-                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0) -> LocalFill:
+                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
+                template: bool = False) -> LocalFill:
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
         # frames where nothing is seen carry no neighbours: fill the others, then each coordinate
         # of an empty frame by the line between the frames around it
-        inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors)
+        inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors, template)
         values = np.full(X.shape, np.nan)
         values[~empty] = inner.values
         sd = np.full(X.shape, np.nan)
@@ -276,13 +332,13 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
             checks.append(factor_frames.LeaveOut.of(factor_frames.fit(hidden, factors), Xc))
         frame_model = (full, checks, folds, origin)
     args = (neighbours, power, reach_factor, pca, weighting, frame_model)
-    result = _local_pass(X, *args, line=False)
+    result = _local_pass(X, *args, line=False, template=template)
     stalled = not (np.isnan(X) & ~np.isnan(result.values)).any()
     for k in range(passes):
         # the line goes in on the last pass, or as soon as a pass fills nothing new (the same
         # input gives the same pass again; version 2 stopped there and left those gaps empty)
         last = k == passes - 1 or stalled or not np.isnan(result.values).any()
-        more = _local_pass(result.values, *args, line=last)
+        more = _local_pass(result.values, *args, line=last, template=template)
         newly = np.isnan(result.values) & ~np.isnan(more.values)
         result.sd = np.where(newly, more.sd, result.sd)
         stalled = not newly.any()
@@ -305,7 +361,7 @@ def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
     return len(gaps), sum(bool(done[s:e, i].all()) for i, s, e in gaps)
 
 
-def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model, line) -> LocalFill:
+def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model, line, template=False) -> LocalFill:
     """One pass of local_fill: the gaps of X with neighbours observed throughout (and, with
     `line`, the line across every other gap)."""
     X = np.asarray(X, dtype=np.float64)
@@ -333,6 +389,11 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         if rigid is not None:
             fill, local, a = rigid
             options["rigid"] = (fill, pretend_error(local, s - a, e - a, reach))
+        elif template:  # no neighbour set seen throughout the gap: partners seen frame by frame
+            carried = _template(P, seen, spread, floor, i, s, e, reach, power)
+            if carried is not None:
+                fill, residual, a = carried
+                options["template"] = (fill, pretend_error(residual, s - a, e - a, reach))
         if pca_pred is not None:
             pred = pca_pred[:, 3 * i:3 * i + 3]
             a, b = max(0, s - reach), min(F, e + reach)
@@ -437,7 +498,7 @@ class Local(Method):
     memory_factor = 16  # values, sd, two passes' copies; neighbourhoods and distance bands are bounded
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
-                 weighting: str = "marker", factors: int = 0):
+                 weighting: str = "marker", factors: int = 0, template: bool = False):
         self.neighbours = positive("neighbours", neighbours, integer=True)
         if self.neighbours < 3:
             raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
@@ -450,6 +511,7 @@ class Local(Method):
         if int(factors) != factors or factors < 0:
             raise ValueError("factors must be a whole number >= 0 (0: no factor model of the frames)")
         self.factors = int(factors)
+        self.template = bool(template)
 
     def _fit(self, Y, rng, context):
         if context.kind != "markers" or Y.shape[2] % 3:
@@ -463,7 +525,7 @@ class Local(Method):
         s = context.units_per_value
         for n in range(len(Y)):
             result = local_fill(context.to_data(Y[n]), self.neighbours, self.power, self.reach, self.pca, self.weighting,
-                                factors=self.factors)
+                                factors=self.factors, template=self.template)
             mean[n] = context.from_data(result.values)
             var[n] = np.where(np.isnan(result.sd), np.nan, (result.sd / s) ** 2)
             gaps, covered = gaps + result.gaps, covered + result.covered

@@ -1,0 +1,185 @@
+"""Can a user trust the fills? Seams, the body's shape in long gaps, and the calibration of the sd.
+
+    python benchmarks/bench_trust.py [--method local] [--seeds 0,1,2] [--segments 2,10,30]
+                                     [--real examples/03_rolling.c3d] [--out docs/results/trust]
+
+Every repair is `mocapfill repair` as a user runs it (a subprocess, defaults, plots off).
+
+1. **Seams.** For every filled interior gap: the step from the last observed frame into the fill
+   and out of it, over that marker's largest observed frame-to-frame step (goal: at most 1).
+2. **Shape.** Marker pairs whose distance stays within 3 mm of its median while both are observed
+   (99 % of those frames; segments, clusters, the pelvis) are rigid pairs; in the frames where one
+   of them is filled, the error of their distance from that median, by the length of the gap.
+   Goal on 03_rolling: median at most 20 mm in gaps of 200+ frames.
+3. **Calibration.** On the shared complete trials damaged the realistic way (`mocapfill mask
+   --ratio 0.5 --units-frac 0.2 --segment-seconds S --seed K`), the share of true values within
+   +-2 sd of the fill, and the RMSE, per gap-length bin (goal: 90-98 % in every bin).
+"""
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from mocapfill import formats
+from mocapfill.damage import read_truth
+from mocapfill.recording import runs_of_true
+from mocapfill.scoring import GAP_BINS, bin_of, gap_lengths
+
+ROOT = Path(__file__).resolve().parent.parent
+DATA = ROOT.parent / "shared" / "data"
+CLI = [sys.executable, "-m", "mocapfill.cli"]
+TRIALS = ["HDM_bd_05-01_01_120.c3d", "HDM_mm_01-02_03_120.c3d", "85_02.c3d"]
+
+
+def repair(path: Path, out: Path, method: str) -> tuple[np.ndarray, np.ndarray]:
+    r = subprocess.run([*CLI, "repair", str(path), "-o", str(out), "--no-plots", "--method", method],
+                       capture_output=True, text=True)
+    if r.returncode:
+        raise SystemExit(r.stderr)
+    filled = formats.read(out / path.name).values
+    sd_path = out / f"{path.stem}.uncertainty.h5"
+    sd = formats.read(sd_path).values if sd_path.exists() else np.full(filled.shape, np.nan)
+    return filled, sd
+
+
+def seam_ratios(original: np.ndarray, filled: np.ndarray) -> np.ndarray:
+    """Per filled interior gap, the larger of its entry and exit step over the marker's largest
+    observed frame-to-frame step."""
+    F = len(original)
+    P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    ratios = []
+    for m in range(P.shape[1]):
+        both = seen[1:, m] & seen[:-1, m]
+        if not both.any():
+            continue
+        largest = np.linalg.norm(P[1:, m] - P[:-1, m], axis=1)[both].max()
+        for a, b in runs_of_true(~seen[:, m]):
+            if a == 0 or b == F or np.isnan(Q[a:b, m]).any():
+                continue
+            step = max(np.linalg.norm(Q[a, m] - P[a - 1, m]), np.linalg.norm(P[b, m] - Q[b - 1, m]))
+            ratios.append(step / max(largest, 1e-9))
+    return np.array(ratios)
+
+
+def rigid_pair_errors(original: np.ndarray, filled: np.ndarray, tolerance: float = 3.0) -> dict[str, list[float]]:
+    """Distance errors of rigid pairs where one marker is filled, per gap-length bin."""
+    F = len(original)
+    P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    M = P.shape[1]
+    lengths = gap_lengths(~seen, [np.array([m]) for m in range(M)])
+    errors = {label: [] for label, _, _ in GAP_BINS}
+    for i in range(M):
+        for j in range(i + 1, M):
+            both = seen[:, i] & seen[:, j]
+            if both.sum() < 50:
+                continue
+            d = np.linalg.norm(P[both, i] - P[both, j], axis=1)
+            ref = np.median(d)
+            if np.quantile(np.abs(d - ref), 0.99) > tolerance:
+                continue
+            one = (~seen[:, i] | ~seen[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
+            if not one.any():
+                continue
+            err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - ref)
+            length = np.maximum(lengths[one, i], lengths[one, j])
+            for label, mask in bin_of(length):
+                errors[label] += err[mask].tolist()
+    return errors
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--method", default="local")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--segments", default="2,10,30")
+    parser.add_argument("--real", default=str(ROOT / "examples" / "03_rolling.c3d"))
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    from mocapfill.report import provenance
+    made_by = provenance([args.method])
+    lines = []
+
+    def say(text=""):
+        print(text, flush=True)
+        lines.append(text)
+
+    labels = [label for label, _, _ in GAP_BINS]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        real = Path(args.real)
+        original = formats.read(real).values
+        filled, sd = repair(real, tmp / "real", args.method)
+        ratios = seam_ratios(original, filled)
+        pairs = rigid_pair_errors(original, filled)
+        say(f"## {real.name}: real gaps, `{args.method}`")
+        say()
+        say(f"Seams: {len(ratios)} filled interior gaps; step into or out of a fill over the marker's largest "
+            f"observed step: largest {ratios.max():.2f}, {int((ratios > 1).sum())} gaps above 1.")
+        say()
+        say("| gap length (frames) | rigid-pair distance error: median (mm) | p90 (mm) | pair-frames |")
+        say("|---|---:|---:|---:|")
+        for label in labels:
+            e = np.array(pairs[label])
+            if e.size:
+                say(f"| {label} | {np.median(e):.1f} | {np.quantile(e, 0.9):.1f} | {e.size} |")
+        say()
+        say(f"## Shared trials damaged the realistic way (ratio 0.5, units-frac 0.2), `{args.method}`")
+        say()
+        say("| trial | segment (s) | seeds | RMSE (mm) | worst seam | " +
+            " | ".join(f"within 2 sd, {label}" for label in labels) + " |")
+        say("|---|---:|---:|---:|---:|" + "---:|" * len(labels))
+        pooled = {label: [] for label in labels}
+        rmse_bins = {label: [] for label in labels}
+        for trial in TRIALS:
+            for segment in args.segments.split(","):
+                inside = {label: [] for label in labels}
+                sq, worst = [], 0.0
+                for seed in args.seeds.split(","):
+                    masked = tmp / f"m-{trial}-{segment}-{seed}"
+                    r = subprocess.run([*CLI, "mask", str(DATA / trial), "-o", str(masked), "--ratio", "0.5",
+                                        "--units-frac", "0.2", "--segment-seconds", segment, "--seed", seed],
+                                       capture_output=True, text=True)
+                    if r.returncode:
+                        raise SystemExit(r.stderr)
+                    damaged = masked / trial
+                    truth, removed = read_truth(masked / f"{Path(trial).stem}.truth.h5")
+                    filled, sd = repair(damaged, tmp / f"r-{trial}-{segment}-{seed}", args.method)
+                    worst = max(worst, float(seam_ratios(formats.read(damaged).values, filled).max(initial=0)))
+                    groups = [np.arange(3 * m, 3 * m + 3) for m in range(truth.shape[1] // 3)]
+                    lengths = gap_lengths(removed, groups)
+                    z = np.abs(filled - truth) / sd
+                    sq.append(((filled - truth)[removed]) ** 2)
+                    for label, mask in bin_of(lengths):
+                        inside[label] += (z[mask] <= 2).tolist()
+                        rmse_bins[label] += (((filled - truth)[mask]) ** 2).tolist()
+                for label in labels:
+                    pooled[label] += inside[label]
+                cover = " | ".join(f"{100 * np.mean(inside[label]):.0f} % of {len(inside[label])}" if inside[label]
+                                   else "-" for label in labels)
+                say(f"| {trial} | {segment} | {args.seeds} | {np.sqrt(np.mean(np.concatenate(sq))):.1f} | "
+                    f"{worst:.2f} | {cover} |")
+        say()
+        say("Pooled over trials, segment lengths and seeds:")
+        say()
+        say("| gap length (frames) | values | within 2 sd | RMSE (mm) |")
+        say("|---|---:|---:|---:|")
+        for label in labels:
+            if pooled[label]:
+                say(f"| {label} | {len(pooled[label])} | {100 * np.mean(pooled[label]):.1f} % | "
+                    f"{np.sqrt(np.mean(rmse_bins[label])):.1f} |")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        command = "python benchmarks/bench_trust.py " + " ".join(sys.argv[1:])
+        (out / "summary.md").write_text("\n".join(["# Seams, shape and calibration of the fills", "", "```", command,
+                                                   "```", "", *made_by, "", *lines, ""]))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
