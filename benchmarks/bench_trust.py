@@ -1,6 +1,6 @@
 """Can a user trust the fills? Seams, the body's shape in long gaps, and the calibration of the sd.
 
-    python benchmarks/bench_trust.py [--method local] [--seeds 0,1,2] [--segments 2,10,30]
+    python benchmarks/bench_trust.py [--method local] [--param KEY=VALUE]... [--seeds 0,1,2] [--segments 2,10,30]
                                      [--real examples/03_rolling.c3d] [--out docs/results/trust]
 
 Every repair is `mocapfill repair` as a user runs it (a subprocess, defaults, plots off).
@@ -35,9 +35,9 @@ CLI = [sys.executable, "-m", "mocapfill.cli"]
 TRIALS = ["HDM_bd_05-01_01_120.c3d", "HDM_mm_01-02_03_120.c3d", "85_02.c3d"]
 
 
-def repair(path: Path, out: Path, method: str) -> tuple[np.ndarray, np.ndarray]:
-    r = subprocess.run([*CLI, "repair", str(path), "-o", str(out), "--no-plots", "--method", method],
-                       capture_output=True, text=True)
+def repair(path: Path, out: Path, method: str, params=()) -> tuple[np.ndarray, np.ndarray]:
+    r = subprocess.run([*CLI, "repair", str(path), "-o", str(out), "--no-plots", "--method", method,
+                        *[a for p in params for a in ("--param", p)]], capture_output=True, text=True)
     if r.returncode:
         raise SystemExit(r.stderr)
     filled = formats.read(out / path.name).values
@@ -96,6 +96,7 @@ def rigid_pair_errors(original: np.ndarray, filled: np.ndarray, tolerance: float
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--method", default="local")
+    parser.add_argument("--param", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--segments", default="2,10,30")
     parser.add_argument("--real", default=str(ROOT / "examples" / "03_rolling.c3d"))
@@ -114,10 +115,11 @@ def main():
         tmp = Path(tmp)
         real = Path(args.real)
         original = formats.read(real).values
-        filled, sd = repair(real, tmp / "real", args.method)
+        filled, sd = repair(real, tmp / "real", args.method, args.param)
         ratios = seam_ratios(original, filled)
         pairs = rigid_pair_errors(original, filled)
-        say(f"## {real.name}: real gaps, `{args.method}`")
+        what = " ".join([args.method, *args.param])
+        say(f"## {real.name}: real gaps, `{what}`")
         say()
         say(f"Seams: {len(ratios)} filled interior gaps; step into or out of a fill over the marker's largest "
             f"observed step: largest {ratios.max():.2f}, {int((ratios > 1).sum())} gaps above 1.")
@@ -129,7 +131,7 @@ def main():
             if e.size:
                 say(f"| {label} | {np.median(e):.1f} | {np.quantile(e, 0.9):.1f} | {e.size} |")
         say()
-        say(f"## Shared trials damaged the realistic way (ratio 0.5, units-frac 0.2), `{args.method}`")
+        say(f"## Shared trials damaged the realistic way (ratio 0.5, units-frac 0.2), `{what}`")
         say()
         say("| trial | segment (s) | seeds | RMSE (mm) | worst seam | " +
             " | ".join(f"within 2 sd, {label}" for label in labels) + " |")
@@ -149,7 +151,7 @@ def main():
                         raise SystemExit(r.stderr)
                     damaged = masked / trial
                     truth, removed = read_truth(masked / f"{Path(trial).stem}.truth.h5")
-                    filled, sd = repair(damaged, tmp / f"r-{trial}-{segment}-{seed}", args.method)
+                    filled, sd = repair(damaged, tmp / f"r-{trial}-{segment}-{seed}", args.method, args.param)
                     worst = max(worst, float(seam_ratios(formats.read(damaged).values, filled).max(initial=0)))
                     groups = [np.arange(3 * m, 3 * m + 3) for m in range(truth.shape[1] // 3)]
                     lengths = gap_lengths(removed, groups)

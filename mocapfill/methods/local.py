@@ -238,9 +238,95 @@ def _template(P, seen, spread, floor, i, s, e, reach, power, partners: int = 8):
     return placed[s - a:e - a] + correction, residual, a
 
 
+def rigid_pairs(P: np.ndarray, seen: np.ndarray, markers: np.ndarray, relative_tolerance: float = 0.02,
+                min_frames: int = 30, max_frames: int = 1000):
+    """Marker pairs (i in `markers`, j any) that move as one rigid body while both are seen: in
+    95 % of those frames (at least `min_frames`) their distance is within relative_tolerance of
+    its median. Returns arrays i, j, the median distance and the observed deviation (95 %)."""
+    step = max(1, int(np.ceil(len(P) / max_frames)))
+    S, V = P[::step], seen[::step]
+    found = ([], [], [], [])
+    for i in markers:
+        both = V[:, [i]] & V
+        both[:, i] = False
+        d = np.linalg.norm(S - S[:, [i]], axis=2)  # [T, M]
+        d = np.where(both, d, np.nan)
+        enough = both.sum(axis=0) >= min(min_frames, max(3, len(S) // 4))
+        if not enough.any():
+            continue
+        med = np.nanmedian(d[:, enough], axis=0)
+        dev = np.nanquantile(np.abs(d[:, enough] - med), 0.95, axis=0)
+        rigid = dev <= relative_tolerance * med
+        for j, m, v in zip(np.flatnonzero(enough)[rigid], med[rigid], dev[rigid]):
+            found[0].append(i), found[1].append(j), found[2].append(m), found[3].append(v)
+    return tuple(np.array(a) for a in found)
+
+
+def keep_shape(X: np.ndarray, values: np.ndarray, iterations: int = 40, pull: float = 0.01,
+               ease_in: bool = True) -> np.ndarray:
+    """Fills moved to keep the distances of rigid pairs (rigid_pairs), eased in from the data.
+
+    Per frame, the filled positions minimise sum over rigid pairs (|x_i - x_j| - d_ij)^2 / tau_ij^2
+    (tau: the pair's observed deviation, at least 0.5 % of d) plus a weak pull towards the fill
+    (1 % of a marker's pair weights, which only settles what the pairs leave free), by damped
+    block updates: each marker's exact minimiser with the directions to its partners held. The
+    move from the fill to that solution is eased in over as many frames from each observed end
+    of the gap as keep the step out of the data within the marker's largest observed step, so
+    the result still meets the data with no seam."""
+    F, C = X.shape
+    M = C // 3
+    P = X.reshape(F, M, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    fill = values.reshape(F, M, 3)
+    filled = ~seen & np.isfinite(fill).all(axis=2)
+    if not filled.any():
+        return values
+    I, J, D, dev = rigid_pairs(P, seen, np.flatnonzero(filled.any(axis=0)))
+    if I.size == 0:
+        return values
+    w = 1.0 / np.maximum(dev, 0.005 * D) ** 2
+    total = np.zeros(M)
+    np.add.at(total, I, w)
+    np.add.at(total, J, w)
+    prior = np.where(filled, pull * total[None], 0.0)
+    Q = np.where(filled[..., None], fill, P)
+    for _ in range(iterations):
+        diff = Q[:, I] - Q[:, J]
+        u = diff / np.maximum(np.linalg.norm(diff, axis=2, keepdims=True), 1e-12)
+        num = prior[..., None] * fill
+        den = prior.copy()
+        for own, other, sign in ((I, J, 1.0), (J, I, -1.0)):  # each pulls the other onto its sphere
+            active = filled[:, own]
+            np.add.at(num, (slice(None), own),
+                      np.where(active[..., None], w[None, :, None] * (Q[:, other] + sign * D[None, :, None] * u), 0.0))
+            np.add.at(den, (slice(None), own), np.where(active, w[None], 0.0))
+        update = num / np.maximum(den, 1e-300)[..., None]
+        Q = np.where(filled[..., None] & (den[..., None] > 0), 0.5 * Q + 0.5 * update, Q)
+    out = fill.copy()
+    both = seen[1:] & seen[:-1]
+    steps = np.where(both, np.linalg.norm(np.nan_to_num(P[1:] - P[:-1]), axis=2), 0.0).max(axis=0, initial=0.0)
+    for i, s, e in gaps_of(~seen):
+        if not filled[s:e, i].all():
+            continue
+        move = Q[s:e, i] - fill[s:e, i]
+        ends = [np.linalg.norm(fill[s, i] - P[s - 1, i])] if s > 0 else []
+        ends += [np.linalg.norm(P[e, i] - fill[e - 1, i])] if e < F else []
+        room = 0.9 * max(steps[i] - max(ends, default=0.0), 0.1 * steps[i])
+        k = np.arange(1, e - s + 1, dtype=float)
+        ease = np.ones(e - s)
+        for side, frames in ((s > 0, k), (e < F, k[::-1])):
+            # the move at the boundary frame, taken in steps of at most `room` per frame
+            at_end = np.linalg.norm(move[0 if frames[0] == 1 else -1])
+            if side and ease_in and at_end > 0:
+                ramp = np.ceil(at_end / room) if room > 0 else np.inf
+                ease = np.minimum(ease, frames / (ramp + 1))
+        out[s:e, i] = fill[s:e, i] + ease[:, None] * move
+    return out.reshape(F, C)
+
+
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-               template: bool = False) -> LocalFill:
+               template: bool = False, shape: bool = False) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
 
     Where markers are missing at once (heavy damage), a gap may have no three neighbours
@@ -248,7 +334,7 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     (on HDM_mm with every marker losing half its frames: 44 % of the missing values in the first
     pass, all of them in the second). A gap still without neighbours gets the line across it."""
     X = np.asarray(X, dtype=np.float64)
-    args = (neighbours, power, reach_factor, pca, weighting, passes, factors, template)
+    args = (neighbours, power, reach_factor, pca, weighting, passes, factors, template, shape)
     if X.shape[1] // 3 > WHOLE_TRIAL:
         return _by_neighbourhood(X, *args)
     return _fill_whole(X, *args)
@@ -297,13 +383,14 @@ def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[
 
 def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                 pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-                template: bool = False) -> LocalFill:
+                template: bool = False, shape: bool = False) -> LocalFill:
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
         # frames where nothing is seen carry no neighbours: fill the others, then each coordinate
         # of an empty frame by the line between the frames around it
-        inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors, template)
+        inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors, template,
+                            shape)
         values = np.full(X.shape, np.nan)
         values[~empty] = inner.values
         sd = np.full(X.shape, np.nan)
@@ -345,6 +432,8 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
         result.values = more.values
         if last:
             break
+    if shape:
+        result.values = keep_shape(X, result.values)
     result.gaps, result.covered = _gap_counts(X, result.values)
     return result
 
@@ -498,7 +587,7 @@ class Local(Method):
     memory_factor = 16  # values, sd, two passes' copies; neighbourhoods and distance bands are bounded
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
-                 weighting: str = "marker", factors: int = 0, template: bool = False):
+                 weighting: str = "marker", factors: int = 0, template: bool = False, shape: bool = False):
         self.neighbours = positive("neighbours", neighbours, integer=True)
         if self.neighbours < 3:
             raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
@@ -512,6 +601,7 @@ class Local(Method):
             raise ValueError("factors must be a whole number >= 0 (0: no factor model of the frames)")
         self.factors = int(factors)
         self.template = bool(template)
+        self.shape = bool(shape)
 
     def _fit(self, Y, rng, context):
         if context.kind != "markers" or Y.shape[2] % 3:
@@ -525,7 +615,7 @@ class Local(Method):
         s = context.units_per_value
         for n in range(len(Y)):
             result = local_fill(context.to_data(Y[n]), self.neighbours, self.power, self.reach, self.pca, self.weighting,
-                                factors=self.factors, template=self.template)
+                                factors=self.factors, template=self.template, shape=self.shape)
             mean[n] = context.from_data(result.values)
             var[n] = np.where(np.isnan(result.sd), np.nan, (result.sd / s) ** 2)
             gaps, covered = gaps + result.gaps, covered + result.covered
