@@ -155,7 +155,9 @@ def main():
                     worst = max(worst, float(seam_ratios(formats.read(damaged).values, filled).max(initial=0)))
                     groups = [np.arange(3 * m, 3 * m + 3) for m in range(truth.shape[1] // 3)]
                     lengths = gap_lengths(removed, groups)
-                    z = np.abs(filled - truth) / sd
+                    with np.errstate(divide="ignore", invalid="ignore"):  # sd 0: inside only if exact
+                        z = np.abs(filled - truth) / sd
+                    z = np.where(np.isnan(z) & (filled == truth), 0.0, z)
                     sq.append(((filled - truth)[removed]) ** 2)
                     for label, mask in bin_of(lengths):
                         inside[label] += (z[mask] <= 2).tolist()

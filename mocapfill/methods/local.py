@@ -262,8 +262,14 @@ def rigid_pairs(P: np.ndarray, seen: np.ndarray, markers: np.ndarray, relative_t
     return tuple(np.array(a) for a in found)
 
 
+# keep_shape moves the fills of gaps at least this long (frames); shorter fills stay as they are
+# (on the masked shared trials the constraints made short fills worse: pairs rigid only in the
+# frames where both were seen)
+SHAPE_MIN_GAP = 200
+
+
 def keep_shape(X: np.ndarray, values: np.ndarray, iterations: int = 40, pull: float = 0.01,
-               ease_in: bool = True) -> np.ndarray:
+               ease_in: bool = True, min_gap: int = SHAPE_MIN_GAP) -> np.ndarray:
     """Fills moved to keep the distances of rigid pairs (rigid_pairs), eased in from the data.
 
     Per frame, the filled positions minimise sum over rigid pairs (|x_i - x_j| - d_ij)^2 / tau_ij^2
@@ -278,7 +284,10 @@ def keep_shape(X: np.ndarray, values: np.ndarray, iterations: int = 40, pull: fl
     P = X.reshape(F, M, 3)
     seen = ~np.isnan(P).any(axis=2)
     fill = values.reshape(F, M, 3)
-    filled = ~seen & np.isfinite(fill).all(axis=2)
+    filled = np.zeros((F, M), dtype=bool)  # the fills that move: those of long gaps
+    for i, s, e in gaps_of(~seen):
+        if e - s >= min_gap and np.isfinite(fill[s:e, i]).all():
+            filled[s:e, i] = True
     if not filled.any():
         return values
     I, J, D, dev = rigid_pairs(P, seen, np.flatnonzero(filled.any(axis=0)))
@@ -289,14 +298,15 @@ def keep_shape(X: np.ndarray, values: np.ndarray, iterations: int = 40, pull: fl
     np.add.at(total, I, w)
     np.add.at(total, J, w)
     prior = np.where(filled, pull * total[None], 0.0)
-    Q = np.where(filled[..., None], fill, P)
+    valid = np.isfinite(fill).all(axis=2)
+    Q = np.where(valid[..., None], fill, 0.0)  # the other fills hold still and serve as partners
     for _ in range(iterations):
         diff = Q[:, I] - Q[:, J]
         u = diff / np.maximum(np.linalg.norm(diff, axis=2, keepdims=True), 1e-12)
         num = prior[..., None] * fill
         den = prior.copy()
         for own, other, sign in ((I, J, 1.0), (J, I, -1.0)):  # each pulls the other onto its sphere
-            active = filled[:, own]
+            active = filled[:, own] & valid[:, other]
             np.add.at(num, (slice(None), own),
                       np.where(active[..., None], w[None, :, None] * (Q[:, other] + sign * D[None, :, None] * u), 0.0))
             np.add.at(den, (slice(None), own), np.where(active, w[None], 0.0))
@@ -321,6 +331,33 @@ def keep_shape(X: np.ndarray, values: np.ndarray, iterations: int = 40, pull: fl
                 ramp = np.ceil(at_end / room) if room > 0 else np.inf
                 ease = np.minimum(ease, frames / (ramp + 1))
         out[s:e, i] = fill[s:e, i] + ease[:, None] * move
+    return out.reshape(F, C)
+
+
+def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.ndarray:
+    """No seam at the ends of a filled interior gap: where the step from the observed frame into
+    the fill (or out of it) is longer than the marker's largest observed frame-to-frame step, the
+    fill is shifted by just the excess at that frame, the shift fading out over the next frames
+    (at most a quarter of that step per frame). Fills within the bound are untouched."""
+    F, C = X.shape
+    M = C // 3
+    P, V = X.reshape(F, M, 3), values.reshape(F, M, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    both = seen[1:] & seen[:-1]
+    steps = np.where(both, np.linalg.norm(np.nan_to_num(P[1:] - P[:-1]), axis=2), 0.0).max(axis=0, initial=0.0)
+    out = V.copy()
+    for i, s, e in gaps_of(~seen):
+        if s == 0 or e == F or steps[i] == 0 or not np.isfinite(V[s:e, i]).all():
+            continue
+        limit = margin * steps[i]
+        k = np.arange(e - s, dtype=float)
+        for step, frames in ((V[s, i] - P[s - 1, i], k), (V[e - 1, i] - P[e, i], k[::-1])):
+            length = np.linalg.norm(step)
+            if length <= steps[i]:
+                continue
+            excess = step * (1.0 - limit / length)
+            ramp = max(1.0, np.ceil(np.linalg.norm(excess) / (0.25 * limit)))
+            out[s:e, i] -= np.maximum(0.0, 1.0 - frames / ramp)[:, None] * excess
     return out.reshape(F, C)
 
 
@@ -434,6 +471,7 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
             break
     if shape:
         result.values = keep_shape(X, result.values)
+    result.values = ease_seams(X, result.values)
     result.gaps, result.covered = _gap_counts(X, result.values)
     return result
 
@@ -580,7 +618,8 @@ class Local(Method):
     summary = ("Each gap from its surroundings: rigid-neighbour frame and weighted PCA, corrected to meet "
                "the data at both ends, weighted by their errors on nearby pretend gaps")
     reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
-    version = 3  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing
+    version = 4  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing;
+    # 4: no seam (ease_seams), opt-in template and shape
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
