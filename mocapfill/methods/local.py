@@ -572,13 +572,18 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         else:
             w = np.full(len(names), 1.0 / len(names))
         out[s:e, 3 * i:3 * i + 3] = np.tensordot(w, np.stack([options[n][0] for n in names]), axes=1)
-        own_known = [m for m in own if m is not None]
-        errors.append(float(1.0 / np.sum(1.0 / np.maximum(own_known, 1e-12))) if own_known else None)
-    # the estimated error of each fill; a gap that allowed no pretend gap gets the median of the others
-    scored = [m for m in errors if m is not None]
-    fallback = float(np.median(scored)) if scored else np.nan
+        # the fill's error: the weighted mean's error with the predictors' errors taken as fully
+        # correlated, (sum_k w_k rmse_k)^2 (they draw on the same neighbours; taking them as
+        # independent, 1 / sum 1/mse, put 75 % of true values within 2 sd instead of 95 %)
+        rmse = [options[n][1] if options[n][1] is not None else pool[k] for k, n in enumerate(names)]
+        errors.append(float(np.dot(w, np.sqrt(rmse)) ** 2) if all(m is not None for m in rmse) else None)
+    # a gap that allowed no pretend gap (a long one, typically): the error per frame of gap length
+    # of the scored gaps (a bridge's error variance grows with the length it spans), times its own
+    per_frame = [m / (e - s) for (i, s, e, _), m in zip(found, errors) if m is not None]
+    fallback = float(np.median(per_frame)) if per_frame else np.nan
     for (i, s, e, _), error in zip(found, errors):
-        sd[s:e, 3 * i:3 * i + 3] = np.sqrt((fallback if error is None else error) * _bridge_shape(s, e, F))[:, None]
+        error = fallback * (e - s) if error is None else error
+        sd[s:e, 3 * i:3 * i + 3] = np.sqrt(error * _bridge_shape(s, e, F))[:, None]
     return LocalFill(out, sd, len(gaps), len(found))
 
 
@@ -619,7 +624,8 @@ class Local(Method):
                "the data at both ends, weighted by their errors on nearby pretend gaps")
     reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
     version = 4  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing;
-    # 4: no seam (ease_seams), opt-in template and shape
+    # 4: no seam (ease_seams), the sd of a weighted fill with its predictors' errors correlated and
+    # scaled with gap length where no pretend gap fits; opt-in template and shape
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
