@@ -147,9 +147,10 @@ def reachable(fill: np.ndarray, x: np.ndarray, s: int, e: int, speed: float) -> 
     return True
 
 
-def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
+def pretend_error(r: np.ndarray, s: int, e: int, reach: int, counted: bool = False):
     """Mean squared error of _bridge_fill on gaps of the real gap's length placed in r's observed
-    frames near it (within `reach` frames), up to PRETEND_GAPS on each side; None if none fits."""
+    frames near it (within `reach` frames), up to PRETEND_GAPS on each side; None if none fits.
+    With `counted`, (that error, how many pretend gaps it is over)."""
     L = e - s
     ok = np.isfinite(r).all(axis=1)
     errors = []
@@ -163,7 +164,8 @@ def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
                 a += side * L
             else:
                 a += side * max(1, L // 4)
-    return float(np.mean(errors)) if errors else None
+    mse = float(np.mean(errors)) if errors else None
+    return (mse, len(errors)) if counted else mse
 
 
 def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
@@ -579,10 +581,18 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         errors.append(float(np.dot(w, np.sqrt(rmse)) ** 2) if all(m is not None for m in rmse) else None)
     # a gap that allowed no pretend gap (a long one, typically): the error per frame of gap length
     # of the scored gaps (a bridge's error variance grows with the length it spans), times its own
+    # and one whose own estimate rests on fewer than PRETEND_GAPS pretend gaps, or that touches
+    # a trial end (its pretend gaps are interior ones: no extrapolation), gets at least that
     per_frame = [m / (e - s) for (i, s, e, _), m in zip(found, errors) if m is not None]
     fallback = float(np.median(per_frame)) if per_frame else np.nan
     for (i, s, e, _), error in zip(found, errors):
-        error = fallback * (e - s) if error is None else error
+        expected = fallback * (e - s)
+        if error is None:
+            error = expected
+        elif np.isfinite(expected):
+            _, count = pretend_error(P[:, i], s, e, int(reach_factor * (e - s)) + 2, counted=True)
+            if count < PRETEND_GAPS or s == 0 or e == F:
+                error = max(error, expected)
         sd[s:e, 3 * i:3 * i + 3] = np.sqrt(error * _bridge_shape(s, e, F))[:, None]
     return LocalFill(out, sd, len(gaps), len(found))
 
