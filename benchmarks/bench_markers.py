@@ -111,12 +111,9 @@ def main():
             say(f"target: 3000 markers x 300 frames in under 60 s: {t:.1f} s, "
                 f"{'met' if t < 60 else 'missed'}")
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        command = "python benchmarks/bench_markers.py " + " ".join(sys.argv[1:])
-        text = ["# Repair cost against the number of markers", "", "```", command, "```", "",
-                *made_by, "", "```", *lines, "```", ""]
-        (out / "summary.md").write_text("\n".join(text))
+        from mocapfill.report import write_result
+        write_result(args.out, "Repair cost against the number of markers", "bench_markers.py", sys.argv[1:], made_by,
+                     ["```", *lines, "```"])
 
 
 if __name__ == "__main__":

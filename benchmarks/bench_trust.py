@@ -16,7 +16,6 @@ Every repair is `mocapfill repair` as a user runs it (a subprocess, defaults, pl
    +-2 sd of the fill, and the RMSE, per gap-length bin (goal: 90-98 % in every bin).
 """
 import argparse
-import json
 import subprocess
 import sys
 import tempfile
@@ -26,8 +25,7 @@ import numpy as np
 
 from mocapfill import formats
 from mocapfill.damage import read_truth
-from mocapfill.recording import runs_of_true
-from mocapfill.scoring import GAP_BINS, bin_of, gap_lengths
+from mocapfill.scoring import GAP_BINS, bin_of, gap_lengths, rigid_pair_errors, seam_ratios
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT.parent / "shared" / "data"
@@ -44,53 +42,6 @@ def repair(path: Path, out: Path, method: str, params=()) -> tuple[np.ndarray, n
     sd_path = out / f"{path.stem}.uncertainty.h5"
     sd = formats.read(sd_path).values if sd_path.exists() else np.full(filled.shape, np.nan)
     return filled, sd
-
-
-def seam_ratios(original: np.ndarray, filled: np.ndarray) -> np.ndarray:
-    """Per filled interior gap, the larger of its entry and exit step over the marker's largest
-    observed frame-to-frame step."""
-    F = len(original)
-    P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
-    seen = ~np.isnan(P).any(axis=2)
-    ratios = []
-    for m in range(P.shape[1]):
-        both = seen[1:, m] & seen[:-1, m]
-        if not both.any():
-            continue
-        largest = np.linalg.norm(P[1:, m] - P[:-1, m], axis=1)[both].max()
-        for a, b in runs_of_true(~seen[:, m]):
-            if a == 0 or b == F or np.isnan(Q[a:b, m]).any():
-                continue
-            step = max(np.linalg.norm(Q[a, m] - P[a - 1, m]), np.linalg.norm(P[b, m] - Q[b - 1, m]))
-            ratios.append(step / max(largest, 1e-9))
-    return np.array(ratios)
-
-
-def rigid_pair_errors(original: np.ndarray, filled: np.ndarray, tolerance: float = 3.0) -> dict[str, list[float]]:
-    """Distance errors of rigid pairs where one marker is filled, per gap-length bin."""
-    F = len(original)
-    P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
-    seen = ~np.isnan(P).any(axis=2)
-    M = P.shape[1]
-    lengths = gap_lengths(~seen, [np.array([m]) for m in range(M)])
-    errors = {label: [] for label, _, _ in GAP_BINS}
-    for i in range(M):
-        for j in range(i + 1, M):
-            both = seen[:, i] & seen[:, j]
-            if both.sum() < 50:
-                continue
-            d = np.linalg.norm(P[both, i] - P[both, j], axis=1)
-            ref = np.median(d)
-            if np.quantile(np.abs(d - ref), 0.99) > tolerance:
-                continue
-            one = (~seen[:, i] | ~seen[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
-            if not one.any():
-                continue
-            err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - ref)
-            length = np.maximum(lengths[one, i], lengths[one, j])
-            for label, mask in bin_of(length):
-                errors[label] += err[mask].tolist()
-    return errors
 
 
 def main():
@@ -178,11 +129,8 @@ def main():
                 say(f"| {label} | {len(pooled[label])} | {100 * np.mean(pooled[label]):.1f} % | "
                     f"{np.sqrt(np.mean(rmse_bins[label])):.1f} |")
     if args.out:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        command = "python benchmarks/bench_trust.py " + " ".join(sys.argv[1:])
-        (out / "summary.md").write_text("\n".join(["# Seams, shape and calibration of the fills", "", "```", command,
-                                                   "```", "", *made_by, "", *lines, ""]))
+        from mocapfill.report import write_result
+        write_result(args.out, "Seams, shape and calibration of the fills", "bench_trust.py", sys.argv[1:], made_by, lines)
 
 
 if __name__ == "__main__":

@@ -332,3 +332,13 @@ def provenance(method_names: list[str] | None = None) -> list[str]:
             f"- method versions: {versions}",
             f"- machine: {cpu}, {os.cpu_count()} cores; Python {platform.python_version()}",
             f"- date: {datetime.date.today().isoformat()}"]
+
+
+def write_result(out_dir, title: str, script: str, argv: list[str], made_by: list[str], body: list[str]) -> None:
+    """docs/results/<experiment>/summary.md of a benchmark script: the title, the command that
+    made it, its provenance lines and the body it printed."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    command = f"python benchmarks/{script} " + " ".join(argv)
+    write_text(out / "summary.md", "\n".join([f"# {title}", "", "```", command.strip(), "```", "", *made_by, "",
+                                              *body, ""]))

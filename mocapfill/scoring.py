@@ -53,3 +53,50 @@ def score(truth: np.ndarray, removed: np.ndarray, repaired: np.ndarray, groups: 
                 "rmse": float(np.sqrt(np.mean(done ** 2))) if done.size else None}
 
     return {**part(removed), "bins": {label: {"gaps": gaps[label], **part(mask)} for label, mask in bin_of(lengths)}}
+
+
+def seam_ratios(original: np.ndarray, filled: np.ndarray) -> np.ndarray:
+    """Per filled interior gap, the larger of its entry and exit step over the marker's largest
+    observed frame-to-frame step."""
+    F = len(original)
+    P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    ratios = []
+    for m in range(P.shape[1]):
+        both = seen[1:, m] & seen[:-1, m]
+        if not both.any():
+            continue
+        largest = np.linalg.norm(P[1:, m] - P[:-1, m], axis=1)[both].max()
+        for a, b in runs_of_true(~seen[:, m]):
+            if a == 0 or b == F or np.isnan(Q[a:b, m]).any():
+                continue
+            step = max(np.linalg.norm(Q[a, m] - P[a - 1, m]), np.linalg.norm(P[b, m] - Q[b - 1, m]))
+            ratios.append(step / max(largest, 1e-9))
+    return np.array(ratios)
+
+
+def rigid_pair_errors(original: np.ndarray, filled: np.ndarray, tolerance: float = 3.0) -> dict[str, list[float]]:
+    """Distance errors of rigid pairs where one marker is filled, per gap-length bin."""
+    F = len(original)
+    P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    M = P.shape[1]
+    lengths = gap_lengths(~seen, [np.array([m]) for m in range(M)])
+    errors = {label: [] for label, _, _ in GAP_BINS}
+    for i in range(M):
+        for j in range(i + 1, M):
+            both = seen[:, i] & seen[:, j]
+            if both.sum() < 50:
+                continue
+            d = np.linalg.norm(P[both, i] - P[both, j], axis=1)
+            ref = np.median(d)
+            if np.quantile(np.abs(d - ref), 0.99) > tolerance:
+                continue
+            one = (~seen[:, i] | ~seen[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
+            if not one.any():
+                continue
+            err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - ref)
+            length = np.maximum(lengths[one, i], lengths[one, j])
+            for label, mask in bin_of(length):
+                errors[label] += err[mask].tolist()
+    return errors

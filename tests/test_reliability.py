@@ -701,3 +701,35 @@ def test_max_sd_with_the_default_method_leaves_exactly_the_uncertain_fills(tmp_p
     full = formats.read(tmp_path / "all" / "rolling_200.c3d").values
     keep = ~np.repeat(withheld, 3, axis=1)
     assert np.array_equal(capped[keep], full[keep], equal_nan=True)
+
+
+def test_no_seams_at_the_ends_of_fills_on_real_gaps_and_masked_trials(tmp_path):
+    """Every filled interior gap steps into and out of its fill by no more than the marker's
+    largest observed frame-to-frame step (03_rolling's real occlusions; a masked HDM05 excerpt)."""
+    from mocapfill.scoring import seam_ratios
+    r = run_cli("mask", fixture("hdm_mm_200.c3d"), "-o", tmp_path / "m", "--ratio", "0.5", "--units-frac", "0.3",
+                "--seed", "4")
+    assert r.returncode == 0, r.stderr
+    for src in (fixture("rolling_200.c3d"), tmp_path / "m" / "hdm_mm_200.c3d"):
+        out = tmp_path / f"r-{src.stem}"
+        assert run_cli("repair", src, "-o", out, "--no-plots").returncode == 0
+        ratios = seam_ratios(formats.read(src).values, formats.read(out / src.name).values)
+        assert ratios.size > 5 and ratios.max() <= 1.0, ratios.max()
+
+
+def test_ease_seams_shifts_only_the_fills_that_step_too_far():
+    from mocapfill.methods.local import ease_seams
+    from mocapfill.scoring import seam_ratios
+    t = np.arange(100, dtype=float)
+    X = np.stack([t, np.sin(t / 10), np.zeros(100), t, t, t], axis=1)  # marker 0 moves 1 per frame
+    X[20:80, 0:3] = np.nan
+    good = X.copy()
+    good[20:80, 0:3] = np.stack([t[20:80], np.sin(t[20:80] / 10), np.zeros(60)], axis=1)
+    jumped = good.copy()
+    jumped[20:80, 2] += 5.0  # a fill 5 away from the data: a seam at both ends
+    assert seam_ratios(X, jumped).max() > 4
+    eased = ease_seams(X, jumped)
+    assert seam_ratios(X, eased).max() <= 1.0
+    assert np.abs(eased[45:55, 2] - 5.0).max() < 1e-12  # the middle of the fill is left alone
+    assert np.abs(np.diff(eased[20:80, 2])).max() <= 0.25 + 1e-9  # the shift fades, a quarter step a frame
+    assert np.array_equal(ease_seams(X, good), good)  # a fill within the bound is untouched

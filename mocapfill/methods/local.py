@@ -77,15 +77,7 @@ def distance_spread(P: np.ndarray, max_frames: int = 1000, chunk_bytes: int = 64
 def weighted_kabsch(template: np.ndarray, clouds: np.ndarray, weights: np.ndarray):
     """Rotations R [T, 3, 3] and centres c [T, 3] with clouds[t] ~ c[t] + R[t] (template - c0),
     least squares with `weights` per point (template [k, 3], clouds [T, k, 3])."""
-    w = weights / weights.sum()
-    a = template - w @ template
-    centre = np.einsum("k,tkj->tj", w, clouds)
-    b = clouds - centre[:, None]
-    H = np.einsum("k,ki,tkj->tij", w, a, b)
-    U, _, Vt = np.linalg.svd(H)
-    flip = np.ones((len(clouds), 3))
-    flip[:, 2] = np.sign(np.linalg.det(U @ Vt))  # a rotation, never a reflection
-    R = np.einsum("tji,tj,tkj->tik", Vt, flip, U)
+    R, centre, _ = kabsch_per_frame(template, clouds, np.broadcast_to(weights, clouds.shape[:2]))
     return R, centre
 
 
