@@ -38,7 +38,7 @@ import numpy as np
 from . import formats, methods, parallel, pipeline
 from .damage import MaskOptions, damage
 from .errors import InputError, InternalError, MocapfillError, UsageError
-from .outputs import remove_stale_parts, write_json, write_text
+from .outputs import output_folder, remove_stale_parts, write_json, write_text
 from .recording import Recording
 from .report import KNN
 
@@ -264,9 +264,15 @@ def run(paths: list[str], out_dir, options: BenchmarkOptions, progress=None):
         per_method[m][key] = value
     for m in options.methods:
         methods.get(m).from_params(per_method[m])  # validate before any work
+    # one run per output folder (a lock), and report files that are directories stop it first
+    with output_folder(out_dir, reserved=("results.csv", "summary.md", "summary.json")):
+        return _run_grid(paths, Path(out_dir), options, per_method, progress)
+
+
+def _run_grid(paths: list[str], out_dir: Path, options: BenchmarkOptions, per_method: dict, progress):
+    """The grid of `run` in an output folder that is this run's."""
     recordings = load(paths, options)
     digests = [_file_digest(p) for p in paths]
-    out_dir = Path(out_dir)
     cells_dir = out_dir / "cells"
     remove_stale_parts(cells_dir)
     tasks, outcomes = [], []

@@ -499,7 +499,8 @@ def test_a_second_run_into_a_busy_folder_is_refused_and_touches_nothing(tmp_path
     with output_folder(out):
         part = out / ".t.c3d.abc.part"  # the first run's file in progress
         part.write_bytes(b"half")
-        for command in (["repair"], ["mask", "--ratio", "0.5"]):
+        for command in (["repair"], ["mask", "--ratio", "0.5"], ["benchmark", "--methods", "interp", "--ratios", "0.5",
+                                                                 "--repetitions", "1"]):
             line = one_line(run_cli(*command, trial, "-o", out), str(out))
             assert "another mocapfill run" in line
         assert part.read_bytes() == b"half" and sorted(p.name for p in out.iterdir()) == [".mocapfill.lock", part.name]
