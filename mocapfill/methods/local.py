@@ -232,11 +232,14 @@ def _template(P, seen, spread, floor, i, s, e, reach, power, partners: int = 8):
     return placed[s - a:e - a] + correction, residual, a
 
 
-def rigid_pairs(P: np.ndarray, seen: np.ndarray, markers: np.ndarray, relative_tolerance: float = 0.02,
-                min_frames: int = 30, max_frames: int = 1000):
-    """Marker pairs (i in `markers`, j any) that move as one rigid body while both are seen: in
-    95 % of those frames (at least `min_frames`) their distance is within relative_tolerance of
-    its median. Returns arrays i, j, the median distance and the observed deviation (95 %)."""
+def rigid_pairs(P: np.ndarray, seen: np.ndarray, markers: np.ndarray, relative_tolerance: float = 0.01,
+                min_frames: int = 30, max_frames: int = 1000, nearest: int = 8):
+    """Marker pairs (i in `markers`, j among the `nearest` markers to i) that move as one rigid
+    body while both are seen: in 95 % of those frames (at least `min_frames`) their distance is
+    within relative_tolerance of its median. Only near markers: a body segment is local, and a
+    far pair seen together only while the subject stands still passes the test without being
+    rigid (an ankle and the neck, 1.4 m apart, on 85_02). Returns arrays i, j, the median
+    distance and the observed deviation (95 %)."""
     step = max(1, int(np.ceil(len(P) / max_frames)))
     S, V = P[::step], seen[::step]
     found = ([], [], [], [])
@@ -250,7 +253,9 @@ def rigid_pairs(P: np.ndarray, seen: np.ndarray, markers: np.ndarray, relative_t
             continue
         med = np.nanmedian(d[:, enough], axis=0)
         dev = np.nanquantile(np.abs(d[:, enough] - med), 0.95, axis=0)
-        rigid = dev <= relative_tolerance * med
+        near = np.zeros(med.size, dtype=bool)
+        near[np.argsort(med, kind="stable")[:nearest]] = True
+        rigid = (dev <= relative_tolerance * med) & near & (med > 0)  # coincident markers carry no shape
         for j, m, v in zip(np.flatnonzero(enough)[rigid], med[rigid], dev[rigid]):
             found[0].append(i), found[1].append(j), found[2].append(m), found[3].append(v)
     return tuple(np.array(a) for a in found)
