@@ -335,9 +335,10 @@ def keep_shape(X: np.ndarray, values: np.ndarray, iterations: int = 40, pull: fl
 
 def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.ndarray:
     """No seam at the ends of a filled interior gap: where the step from the observed frame into
-    the fill (or out of it) is longer than the marker's largest observed frame-to-frame step, the
-    fill is shifted by just the excess at that frame, the shift fading out over the next frames
-    (at most a quarter of that step per frame). Fills within the bound are untouched."""
+    the fill (or out of it) is longer than `margin` times the marker's largest observed
+    frame-to-frame step, the fill is shifted by just the excess at that frame, the shift fading
+    out over the next frames (at most a quarter of that step per frame). Fills within the bound
+    are untouched."""
     F, C = X.shape
     M = C // 3
     P, V = X.reshape(F, M, 3), values.reshape(F, M, 3)
@@ -352,7 +353,7 @@ def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.nd
         k = np.arange(e - s, dtype=float)
         for step, frames in ((V[s, i] - P[s - 1, i], k), (V[e - 1, i] - P[e, i], k[::-1])):
             length = np.linalg.norm(step)
-            if length <= steps[i]:
+            if length <= limit:  # (the margin keeps the bound through a C3D's float32 rounding)
                 continue
             excess = step * (1.0 - limit / length)
             ramp = max(1.0, np.ceil(np.linalg.norm(excess) / (0.25 * limit)))
