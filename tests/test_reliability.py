@@ -723,14 +723,16 @@ def test_ease_seams_shifts_only_the_fills_that_step_too_far():
     from mocapfill.scoring import seam_ratios
     t = np.arange(100, dtype=float)
     X = np.stack([t, np.sin(t / 10), np.zeros(100), t, t, t], axis=1)  # marker 0 moves 1 per frame
+    X[95:, 0] += 1.0  # and once 2: its largest observed step
+    truth = X[20:80, 0:3].copy()
     X[20:80, 0:3] = np.nan
     good = X.copy()
-    good[20:80, 0:3] = np.stack([t[20:80], np.sin(t[20:80] / 10), np.zeros(60)], axis=1)
+    good[20:80, 0:3] = truth
     jumped = good.copy()
     jumped[20:80, 2] += 5.0  # a fill 5 away from the data: a seam at both ends
-    assert seam_ratios(X, jumped).max() > 4
+    assert seam_ratios(X, jumped).max() > 2
     eased = ease_seams(X, jumped)
     assert seam_ratios(X, eased).max() <= 1.0
     assert np.abs(eased[45:55, 2] - 5.0).max() < 1e-12  # the middle of the fill is left alone
-    assert np.abs(np.diff(eased[20:80, 2])).max() <= 0.25 + 1e-9  # the shift fades, a quarter step a frame
+    assert np.abs(np.diff(eased[20:80, 2])).max() <= 0.5 + 1e-9  # the shift fades, a quarter of the largest step a frame
     assert np.array_equal(ease_seams(X, good), good)  # a fill within the bound is untouched
