@@ -441,7 +441,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
                     results[p] = dataclasses.replace(kept, group=results[p].group)
                     done_before.add(p)
                 elif targets[p].exists():
-                    results[p].note = "the existing output came from other input or options and was recomputed"
+                    results[p].note = RECOMPUTED
         # a file fitted on its own whose output is kept needs no fit; in a joint fit every file still
         # takes part (so the others get exactly the fill of an uninterrupted run), only the write is skipped
         groups = [g for g in groups if not set(g) <= done_before]
@@ -490,6 +490,7 @@ SIDE_FIELDS = {"uncertainty.h5": "uncertainty", "png": "plot"}
 REPORT_FILES = ("report.json", "report.md")
 # DIR/.mocapfill/<output name>.json: which inputs and options made the output (--skip-existing)
 STAMP_DIR = ".mocapfill"
+RECOMPUTED = "the existing output came from other input or options and was recomputed"
 
 
 def _family_of(target: Path) -> list[Path]:
@@ -533,8 +534,9 @@ def _stamp_path(target: Path) -> Path:
 
 
 def _write_stamp(target: Path, fingerprint: str, written: list[Path], result: FileResult) -> None:
+    note = "; ".join(x for x in (result.note or "").split("; ") if x and x != RECOMPUTED) or None
     stamp = {"fingerprint": fingerprint, "files": {p.name: file_digest(p) for p in written},
-             "result": dataclasses.asdict(result)}
+             "result": dataclasses.asdict(dataclasses.replace(result, note=note))}
     write_json(_stamp_path(target), stamp)
 
 
