@@ -5,6 +5,8 @@
 
 Every repair is `mocapfill repair` as a user runs it (a subprocess, defaults, plots off).
 
+0. **Validation only measures.** 03_rolling repaired with --validate, with --no-validate, and
+   after examples/gait-raw.csv in one command: the three repaired files are compared byte for byte.
 1. **Seams.** For every filled interior gap: the step from the last observed frame into the fill
    and out of it, over that marker's largest observed frame-to-frame step (goal: at most 1).
 2. **Shape.** Marker pairs whose distance stays within 3 mm of its median while both are observed
@@ -16,6 +18,7 @@ Every repair is `mocapfill repair` as a user runs it (a subprocess, defaults, pl
    +-2 sd of the fill, and the RMSE, per gap-length bin (goal: 90-98 % in every bin).
 """
 import argparse
+import hashlib
 import subprocess
 import sys
 import tempfile
@@ -71,6 +74,20 @@ def main():
         pairs = rigid_pair_errors(original, filled)
         what = " ".join([args.method, *args.param])
         say(f"## {real.name}: real gaps, `{what}`")
+        say()
+        digests = {}
+        for label, extra, inputs in (("--validate", [], [real]), ("--no-validate", ["--no-validate"], [real]),
+                                     ("after gait-raw.csv in one command", ["--rate", "100"],
+                                      [ROOT / "examples" / "gait-raw.csv", real])):
+            out = tmp / f"v{len(digests)}"
+            r = subprocess.run([*CLI, "repair", *map(str, inputs), "-o", str(out), "--no-plots", "--method", args.method,
+                                *[a for p in args.param for a in ("--param", p)], *extra], capture_output=True, text=True)
+            if r.returncode:
+                raise SystemExit(r.stderr)
+            digests[label] = hashlib.sha256((out / real.name).read_bytes()).hexdigest()
+        same = len(set(digests.values())) == 1
+        say(f"Validation and batch: the repaired {real.name} with " + ", ".join(digests) +
+            f": {'byte-identical' if same else 'DIFFERENT: ' + str(digests)}.")
         say()
         say(f"Seams: {len(ratios)} filled interior gaps; step into or out of a fill over the marker's largest "
             f"observed step: largest {ratios.max():.2f}, {int((ratios > 1).sum())} gaps above 1.")

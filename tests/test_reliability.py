@@ -605,6 +605,10 @@ def test_validate_never_changes_the_written_fills_on_a_real_trial(tmp_path):
     assert digest(tmp_path / "validate" / "rolling_200.c3d") == digest(tmp_path / "no-validate" / "rolling_200.c3d")
     report = json.loads((tmp_path / "validate" / "report.json").read_text())
     assert report["files"][0]["validation"]["rmse"] > 0
+    bins = report["files"][0]["bins"]  # per gap length: the file's gaps, their sd, the estimate
+    assert sum(b["missing"] for b in bins.values()) == report["files"][0]["missing_before"]
+    assert all(b["mean_sd"] > 0 for b in bins.values() if b["filled"])
+    assert any(b["validation_rmse"] is not None for b in bins.values())
 
 
 @pytest.mark.parametrize("method", ["local", "pmm", "kalman", "spline"])
@@ -736,3 +740,31 @@ def test_ease_seams_shifts_only_the_fills_that_step_too_far():
     assert np.abs(eased[45:55, 2] - 5.0).max() < 1e-12  # the middle of the fill is left alone
     assert np.abs(np.diff(eased[20:80, 2])).max() <= 0.5 + 1e-9  # the shift fades, a quarter of the largest step a frame
     assert np.array_equal(ease_seams(X, good), good)  # a fill within the bound is untouched
+
+
+def test_a_bvh_gap_left_by_max_gap_keeps_its_nan_tokens_and_the_report_has_bins(tmp_path):
+    lines = fixture("mocapbank_120.bvh").read_text().splitlines(True)
+    at = next(k for k, line in enumerate(lines) if line.strip().lower().startswith("frame time")) + 1
+    for k in range(at + 10, at + 40):  # the root's first channel, 30 frames: a long gap
+        tokens = lines[k].split()
+        tokens[0] = "nan"
+        lines[k] = " ".join(tokens) + "\n"
+    for k in range(at + 60, at + 64):  # and a short one on the second channel
+        tokens = lines[k].split()
+        tokens[1] = "nan"
+        lines[k] = " ".join(tokens) + "\n"
+    src = tmp_path / "gappy.bvh"
+    src.write_text("".join(lines))
+    r = run_cli("repair", src, "-o", tmp_path / "out", "--max-gap", "10", "--no-plots")
+    assert r.returncode == 0, r.stderr
+    out = (tmp_path / "out" / "gappy.bvh").read_text().splitlines()
+    assert all(out[k].split()[0] == "nan" for k in range(at + 10, at + 40))
+    assert all(out[k].split()[1] != "nan" for k in range(at + 60, at + 64))
+    entry = json.loads((tmp_path / "out" / "report.json").read_text())["files"][0]
+    assert entry["limited"]["max_gap"] == 30 and entry["filled"] == 4
+    bins = entry["bins"]
+    assert list(bins) == ["<10", "10-49", "50-199", "200+"]
+    # (BVH joint channels get a spline from `local`, which has no sd)
+    assert bins["<10"]["missing"] == 4 and bins["<10"]["filled"] == 4 and bins["<10"]["mean_sd"] is None
+    assert bins["10-49"]["missing"] == 30 and bins["10-49"]["filled"] == 0 and bins["10-49"]["gaps"] == 1
+    assert "Gaps by length" in (tmp_path / "out" / "report.md").read_text()
