@@ -182,10 +182,6 @@ def cell_key(digests: list[str], method_name: str, params: dict, ratio: float, r
     return hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
-def _file_digest(path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def _load_cell(path: Path) -> dict | None:
     try:
         row = json.loads(path.read_text())
@@ -272,7 +268,7 @@ def run(paths: list[str], out_dir, options: BenchmarkOptions, progress=None):
 def _run_grid(paths: list[str], out_dir: Path, options: BenchmarkOptions, per_method: dict, progress):
     """The grid of `run` in an output folder that is this run's."""
     recordings = load(paths, options)
-    digests = [_file_digest(p) for p in paths]
+    digests = [formats.file_digest(p) for p in paths]
     cells_dir = out_dir / "cells"
     remove_stale_parts(cells_dir)
     tasks, outcomes = [], []

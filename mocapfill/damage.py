@@ -12,7 +12,7 @@ import numpy as np
 from . import formats, masking
 from .errors import MocapfillError
 from .formats import hdf5
-from .outputs import blocked, output_folder, output_names, side_path, unique_inputs
+from .outputs import first_blocked, output_folder, output_names, side_path, unique_inputs
 from .pipeline import require_rate
 from .recording import Recording
 
@@ -54,9 +54,9 @@ def run(paths: list[str], out_dir, options: MaskOptions) -> list[dict]:
             target = targets[p]
             truth = side_path(target, "truth.h5")
             try:
-                for path in (target, truth):
-                    if blocked(path):
-                        raise MocapfillError(f"{p}: {blocked(path)}")
+                reason = first_blocked((target, truth))
+                if reason:
+                    raise MocapfillError(f"{p}: {reason}")
                 recording = formats.read(p, rate=options.rate)
                 removed = damage(recording, options, file_rng(options.seed, i))
                 damaged = recording.values.copy()

@@ -72,6 +72,11 @@ def blocked(path: Path) -> str | None:
     return None
 
 
+def first_blocked(paths) -> str | None:
+    """blocked() of the first of `paths` that cannot be written, or None."""
+    return next(filter(None, map(blocked, paths)), None)
+
+
 @contextlib.contextmanager
 def output_folder(out_dir, reserved: tuple[str, ...] = ()):
     """Create `out_dir`, take its lock (a second run into the same folder is refused while this

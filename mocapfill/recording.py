@@ -126,3 +126,11 @@ def runs_of_true(flags: np.ndarray) -> list[tuple[int, int]]:
     padded = np.concatenate([[False], flags, [False]])
     edges = np.flatnonzero(np.diff(padded.astype(np.int8)))
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+
+
+def largest_steps(P: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Per marker, the largest distance it moves between two consecutive frames where it is seen
+    (0 for a marker never seen twice in a row); P [frames, markers, 3], seen [frames, markers]."""
+    both = seen[1:] & seen[:-1]
+    steps = np.linalg.norm(np.nan_to_num(P[1:] - P[:-1]), axis=2)
+    return np.where(both, steps, 0.0).max(axis=0, initial=0.0)

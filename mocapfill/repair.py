@@ -13,7 +13,7 @@ import numpy as np
 
 from . import __version__, formats, methods, parallel, pipeline, scoring
 from .errors import InternalError, MocapfillError, UsageError
-from .outputs import (blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_png,
+from .outputs import (first_blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_png,
                       write_text)
 from .recording import Recording, runs_of_true
 
@@ -362,22 +362,20 @@ def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) ->
     diff = filled - recording.values
     errors = diff[hidden]
     done = errors[~np.isnan(errors)]
-    per_marker = {}
-    for name, cols in zip(_unit_names(recording), recording.unit_groups("marker")):
-        e = diff[:, cols][hidden[:, cols]]
-        e = e[~np.isnan(e)]
-        if e.size:
-            per_marker[name] = round(float(np.sqrt(np.mean(e ** 2))), 6)
-    lengths = scoring.gap_lengths(hidden | np.isnan(recording.values), recording.unit_groups("marker"))
-    bins = {}
-    for label, mask in scoring.bin_of(lengths):
-        e = diff[mask & hidden]
-        e = e[~np.isnan(e)]
-        if e.size:
-            bins[label] = round(float(np.sqrt(np.mean(e ** 2))), 6)
-    return {"rmse": round(float(np.sqrt(np.mean(done ** 2))), 6) if done.size else None,
+    groups = recording.unit_groups("marker")
+    per_marker = {name: r for name, cols in zip(_unit_names(recording), groups)
+                  if (r := _rms(diff[:, cols][hidden[:, cols]])) is not None}
+    lengths = scoring.gap_lengths(hidden | np.isnan(recording.values), groups)
+    bins = {label: r for label, mask in scoring.bin_of(lengths) if (r := _rms(diff[mask & hidden])) is not None}
+    return {"rmse": _rms(errors),
             "values": int(hidden.sum()), "filled": int(done.size), "units": recording.units,
             "per_marker": per_marker, "bins": bins}
+
+
+def _rms(errors: np.ndarray) -> float | None:
+    """Root mean square of the errors that are numbers (NaN: left unfilled), rounded; None if none."""
+    errors = errors[~np.isnan(errors)]
+    return round(float(np.sqrt(np.mean(errors ** 2))), 6) if errors.size else None
 
 
 def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dict:
@@ -397,7 +395,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
     started = time.time()
     with output_folder(out_dir, reserved=REPORT_FILES):
         for p in paths:  # a directory where an output or side file goes: that file fails, now
-            reason = next(filter(None, (blocked(x) for x in _family_of(targets[p]))), None)
+            reason = first_blocked(_family_of(targets[p]))
             if reason:
                 results[p].error = f"{p}: {reason}"
         # one pass over the files learns each one's marker set and the markers it never observes; the
@@ -406,7 +404,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         scans: dict[str, Scan] = {}
         for p in [p for p in paths if results[p].error is None]:
             try:
-                scans[p] = Scan.of(formats.read(p, rate=options.rate), file_digest(p))
+                scans[p] = Scan.of(formats.read(p, rate=options.rate), formats.file_digest(p))
             except MocapfillError as exc:
                 results[p].error = str(exc)
             except Exception as exc:  # a bug on one file must not stop the batch
@@ -497,14 +495,6 @@ def _family_of(target: Path) -> list[Path]:
     return [target] + [side_path(target, side) for side in SIDE_FILES] + [_stamp_path(target)]
 
 
-def file_digest(path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def fill_fingerprint(digests: list[str], options: RepairOptions) -> str:
     """sha256 of what a group's fills depend on: its inputs' bytes (in order) and the options of
     the fit. It seeds the fit, so a file's fill does not depend on its place in the command, on
@@ -535,7 +525,7 @@ def _stamp_path(target: Path) -> Path:
 
 def _write_stamp(target: Path, fingerprint: str, written: list[Path], result: FileResult) -> None:
     note = "; ".join(x for x in (result.note or "").split("; ") if x and x != RECOMPUTED) or None
-    stamp = {"fingerprint": fingerprint, "files": {p.name: file_digest(p) for p in written},
+    stamp = {"fingerprint": fingerprint, "files": {p.name: formats.file_digest(p) for p in written},
              "result": dataclasses.asdict(dataclasses.replace(result, note=note))}
     write_json(_stamp_path(target), stamp)
 
@@ -548,7 +538,7 @@ def _kept_result(target: Path, fingerprint: str) -> FileResult | None:
         if stamp.get("fingerprint") != fingerprint or target.name not in stamp["files"]:
             return None
         for name, digest in stamp["files"].items():
-            if file_digest(target.parent / name) != digest:
+            if formats.file_digest(target.parent / name) != digest:
                 return None
         result = FileResult(**stamp["result"])
     except (OSError, ValueError, TypeError, KeyError):

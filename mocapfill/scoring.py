@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .recording import runs_of_true
+from .recording import largest_steps, runs_of_true
 
 # (label, shortest, longest + 1) in frames
 GAP_BINS = (("<10", 1, 10), ("10-49", 10, 50), ("50-199", 50, 200), ("200+", 200, None))
@@ -62,11 +62,9 @@ def seam_ratios(original: np.ndarray, filled: np.ndarray) -> np.ndarray:
     P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
     seen = ~np.isnan(P).any(axis=2)
     ratios = []
-    for m in range(P.shape[1]):
-        both = seen[1:, m] & seen[:-1, m]
-        if not both.any():
+    for m, largest in enumerate(largest_steps(P, seen)):
+        if not (seen[1:, m] & seen[:-1, m]).any():
             continue
-        largest = np.linalg.norm(P[1:, m] - P[:-1, m], axis=1)[both].max()
         for a, b in runs_of_true(~seen[:, m]):
             if a == 0 or b == F or np.isnan(Q[a:b, m]).any():
                 continue

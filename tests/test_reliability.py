@@ -7,6 +7,7 @@ import contextlib
 import errno
 import hashlib
 import json
+import os
 import re
 import shutil
 import struct
@@ -427,32 +428,68 @@ def read_only_folder(path):
             path.chmod(0o755)
 
 
-def test_mask_and_repair_into_a_read_only_folder_fail_with_one_line(tmp_path):
+def test_mask_and_repair_into_a_read_only_folder_fail_with_one_line(tmp_path, monkeypatch):
     with read_only_folder(tmp_path / "ro") as ro:
-        probe = ro / "probe"
         try:
-            probe.write_text("x")
-            pytest.skip("this user can write into a read-only folder and may not mount one")
+            (ro / "probe").write_text("x")
+            writable = True  # root without the right to mount: read-only only by simulation below
         except OSError:
-            pass
-        for command in (["mask", "--ratio", "0.5"], ["repair"]):
-            line = one_line(run_cli(*command, fixture("hdm_mm_200.c3d"), "-o", ro), str(ro))
-            assert "cannot write" in line
+            writable = False
+        if not writable:
+            for command in (["mask", "--ratio", "0.5"], ["repair"]):
+                line = one_line(run_cli(*command, fixture("hdm_mm_200.c3d"), "-o", ro), str(ro))
+                assert "cannot write" in line
+            assert not any(ro.iterdir())
+            return
+        (ro / "probe").unlink()
+        from mocapfill import damage, errors, outputs, repair
+
+        def refuse(path, *args, **kwargs):  # what open() says in a read-only folder
+            raise PermissionError(13, "Permission denied", str(path))
+
+        monkeypatch.setattr(outputs, "open", refuse, raising=False)  # the lock is the first write
+        for run in (lambda: damage.run([str(fixture("hdm_mm_200.c3d"))], ro, damage.MaskOptions(ratio=0.5)),
+                    lambda: repair.run([str(fixture("hdm_mm_200.c3d"))], ro, repair.RepairOptions())):
+            with pytest.raises(errors.UsageError, match="cannot write in the output directory"):
+                run()
         assert not any(ro.iterdir())
 
 
 # --- J. a full disk ---------------------------------------------------------------------------------
 
+# the command line with the disk "full" after `limit` files: every fsync past it fails with
+# ENOSPC, as a full disk makes it fail (used where no small tmpfs can be mounted)
+FULL_AFTER = """
+import errno, os, sys
+calls, real = [0], os.fsync
+def fsync(fd):
+    calls[0] += 1
+    if calls[0] > int(os.environ["FULL_AFTER"]):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    return real(fd)
+os.fsync = fsync
+from mocapfill.cli import main
+sys.argv[0] = "mocapfill"
+main()
+"""
+
+
 def test_a_full_disk_is_one_line_and_no_partial_file(tmp_path):
+    """A real 400 KB tmpfs where this user may mount one; elsewhere the same commands with every
+    write after the fourth failing as on a full disk."""
     folder = tmp_path / "small"
     folder.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(folder)], capture_output=True).returncode:
-        pytest.skip("cannot mount a small tmpfs here (not root); test_disk_full_in_any_write covers the code path")
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(folder)],
+                             capture_output=True).returncode == 0
+    env = dict(os.environ, FULL_AFTER="4")
+    env.pop("MOCAPFILL_DEBUG", None)
     try:
         trials = [damaged_copy(fixture("rolling_200.c3d"), tmp_path / f"t{k}.c3d", seed=k) for k in range(3)]
         for command in (["repair"], ["mask", "--ratio", "0.5"]):
             out = folder / command[0]
-            r = run_cli(*command, *trials, "-o", out)
+            argv = [*command, *map(str, trials), "-o", str(out)]
+            r = subprocess.run([sys.executable, "-m", "mocapfill.cli", *argv] if mounted else
+                               [sys.executable, "-c", FULL_AFTER, *argv], capture_output=True, text=True, env=env)
             assert r.returncode in (1, 2), (r.returncode, r.stderr)
             assert "Traceback" not in r.stderr and r.returncode != 139
             lines = [line for line in r.stderr.splitlines() if line.strip()]
@@ -462,7 +499,8 @@ def test_a_full_disk_is_one_line_and_no_partial_file(tmp_path):
                 assert formats.read(p).frames == 200
             shutil.rmtree(out, ignore_errors=True)
     finally:
-        subprocess.run(["umount", str(folder)], check=False)
+        if mounted:
+            subprocess.run(["umount", str(folder)], check=False)
 
 
 def test_disk_full_in_any_write(tmp_path, monkeypatch):

@@ -82,6 +82,16 @@ def read(path, rate: float | None = None) -> Recording:
     return recording
 
 
+def file_digest(path) -> str:
+    """sha256 of a file's bytes, read in 1 MiB blocks."""
+    import hashlib
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
 def write(recording: Recording, path) -> None:
     """Write `recording` in its own format to `path`, atomically (a temporary name, then rename).
     Every writer builds the file's bytes in memory first: only Python's own write touches the

@@ -98,13 +98,13 @@ def read(path: Path, rate=None) -> Recording:
             joints = _strings(handle["joint_of_channel"])
             if len(joints) != shape[1]:
                 raise InputError(path, f"/joint_of_channel names {len(joints)} joints for {shape[1]} channels")
-        if not np.isfinite(file_rate) and "rate" in handle.attrs and not np.isnan(file_rate):
+        if np.isinf(file_rate):
             raise InputError(path, f"rate attribute {file_rate} is not a finite number")
         # the other top-level plain datasets and the attributes travel to a written copy
         extra = {name: handle[name][()] for name in handle
                  if name not in ("values", "labels", "joint_of_channel") and isinstance(handle[name], h5py.Dataset)
                  and handle[name].nbytes <= BIG}
-        attrs = {k: v for k, v in handle.attrs.items()}
+        attrs = dict(handle.attrs)
     values[~np.isfinite(values)] = np.nan
     use_rate = file_rate if np.isfinite(file_rate) and file_rate > 0 else rate
     return Recording(values, labels, use_rate, units, kind, source={"hdf5": str(path), "extra": extra, "attrs": attrs},

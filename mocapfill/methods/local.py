@@ -31,6 +31,7 @@ import dataclasses
 import numpy as np
 
 from . import Completion, Method, factor_frames, positive
+from ..recording import largest_steps
 from .practitioners import Spline, pmm_predictions
 
 # pretend gaps used to score a predictor around each real gap (each side, nearest first)
@@ -119,10 +120,9 @@ def _bridge_fill(r: np.ndarray, s: int, e: int) -> np.ndarray | None:
 def max_speed(P: np.ndarray, seen: np.ndarray) -> float:
     """The largest distance any marker moves between two consecutive frames where it is seen
     (inf when no marker is seen twice in a row: then nothing is ruled out)."""
-    both = seen[1:] & seen[:-1]
-    if not both.any():
+    if not (seen[1:] & seen[:-1]).any():
         return np.inf
-    return float(np.linalg.norm(P[1:] - P[:-1], axis=2)[both].max())
+    return float(largest_steps(P, seen).max())
 
 
 def reachable(fill: np.ndarray, x: np.ndarray, s: int, e: int, speed: float) -> bool:
@@ -139,25 +139,32 @@ def reachable(fill: np.ndarray, x: np.ndarray, s: int, e: int, speed: float) -> 
     return True
 
 
-def pretend_error(r: np.ndarray, s: int, e: int, reach: int, counted: bool = False):
-    """Mean squared error of _bridge_fill on gaps of the real gap's length placed in r's observed
-    frames near it (within `reach` frames), up to PRETEND_GAPS on each side; None if none fits.
-    With `counted`, (that error, how many pretend gaps it is over)."""
+def pretend_starts(ok: np.ndarray, s: int, e: int, reach: int) -> list[int]:
+    """Where pretend gaps of the real gap's length go: in frames where `ok` holds throughout (and
+    at both neighbours), within `reach` frames of the gap, up to PRETEND_GAPS on each side,
+    nearest first."""
     L = e - s
-    ok = np.isfinite(r).all(axis=1)
-    errors = []
+    starts = []
     for side in (-1, 1):
         found = 0
         a = s - 1 - L if side < 0 else e + 1
-        while found < PRETEND_GAPS and (s - a if side < 0 else a - e) <= reach and 1 <= a and a + L < len(r):
+        while found < PRETEND_GAPS and (s - a if side < 0 else a - e) <= reach and 1 <= a and a + L < len(ok):
             if ok[a - 1:a + L + 1].all():
-                errors.append(((_bridge_fill(r, a, a + L) - r[a:a + L]) ** 2).mean())
+                starts.append(a)
                 found += 1
                 a += side * L
             else:
                 a += side * max(1, L // 4)
-    mse = float(np.mean(errors)) if errors else None
-    return (mse, len(errors)) if counted else mse
+    return starts
+
+
+def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
+    """Mean squared error of _bridge_fill on the pretend gaps (pretend_starts) in r's observed
+    frames near the gap s..e-1; None if none fits."""
+    L = e - s
+    errors = [((_bridge_fill(r, a, a + L) - r[a:a + L]) ** 2).mean()
+              for a in pretend_starts(np.isfinite(r).all(axis=1), s, e, reach)]
+    return float(np.mean(errors)) if errors else None
 
 
 def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
@@ -312,8 +319,7 @@ def keep_shape(X: np.ndarray, values: np.ndarray, iterations: int = 40, pull: fl
         update = num / np.maximum(den, 1e-300)[..., None]
         Q = np.where(filled[..., None] & (den[..., None] > 0), 0.5 * Q + 0.5 * update, Q)
     out = fill.copy()
-    both = seen[1:] & seen[:-1]
-    steps = np.where(both, np.linalg.norm(np.nan_to_num(P[1:] - P[:-1]), axis=2), 0.0).max(axis=0, initial=0.0)
+    steps = largest_steps(P, seen)
     for i, s, e in gaps_of(~seen):
         if not filled[s:e, i].all():
             continue
@@ -343,8 +349,7 @@ def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.nd
     M = C // 3
     P, V = X.reshape(F, M, 3), values.reshape(F, M, 3)
     seen = ~np.isnan(P).any(axis=2)
-    both = seen[1:] & seen[:-1]
-    steps = np.where(both, np.linalg.norm(np.nan_to_num(P[1:] - P[:-1]), axis=2), 0.0).max(axis=0, initial=0.0)
+    steps = largest_steps(P, seen)
     out = V.copy()
     for i, s, e in gaps_of(~seen):
         if s == 0 or e == F or steps[i] == 0 or not np.isfinite(V[s:e, i]).all():
@@ -386,7 +391,8 @@ def _by_neighbourhood(X: np.ndarray, *args) -> LocalFill:
     seen = ~np.isnan(P).any(axis=2)
     placed = np.flatnonzero(seen.any(axis=0))  # a marker never seen has no place to be near
     centre = np.zeros((M, 3))
-    centre[placed] = np.array([P[seen[:, m], m].mean(axis=0) for m in placed]) if placed.size else centre[placed]
+    for m in placed:
+        centre[m] = P[seen[:, m], m].mean(axis=0)
     values = X.copy()
     sd = np.where(np.isnan(X), np.nan, 0.0)
     if placed.size:
@@ -396,8 +402,9 @@ def _by_neighbourhood(X: np.ndarray, *args) -> LocalFill:
                 continue
             _, near = tree.query(centre[core], k=min(NEAREST + 1, placed.size))
             _, halo = tree.query(centre[core].mean(axis=0), k=min(HALO, placed.size))
+            own_markers = set(core.tolist())
             members = list(core) + [m for m in dict.fromkeys(placed[np.r_[np.ravel(near), np.ravel(halo)]].tolist())
-                                    if m not in set(core)]
+                                    if m not in own_markers]
             cols = np.concatenate([np.arange(3 * m, 3 * m + 3) for m in members])
             part = _fill_whole(X[:, cols], *args)
             own = slice(0, 3 * len(core))  # the core's markers come first
@@ -588,7 +595,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         if error is None:
             error = expected
         elif np.isfinite(expected):
-            _, count = pretend_error(P[:, i], s, e, int(reach_factor * (e - s)) + 2, counted=True)
+            count = len(pretend_starts(seen[:, i], s, e, int(reach_factor * (e - s)) + 2))
             if count < PRETEND_GAPS or s == 0 or e == F:
                 error = max(error, expected)
         sd[s:e, 3 * i:3 * i + 3] = np.sqrt(error * _bridge_shape(s, e, F))[:, None]
