@@ -14,7 +14,8 @@ q(f_ti) has TD/3 distinct precisions to invert; `entries` removes coordinates in
 worst case: TD distinct precisions). For each it also times the batched Cholesky and inverse of
 that many N_h x N_h matrices alone (two threads; spd.py's LAPACK loop, and numpy's
 cholesky + inv for comparison): the part of the iteration no product can bound. `--full` also
-times a whole fit with the default settings (target: under 5 minutes); random data converge in
+times a whole fit with the default settings (target: under 5 minutes); `--cuts DATA_DIR --N 188`
+times one on the 188 HDM05 cut clips at T = 70 (target: under 5 minutes); random data converge in
 a few dozen iterations, so `--real DATA_DIR` times one on real recordings of that size: both
 HDM05 trials of DATA_DIR (../shared/data) cut into 70-frame windows at 30 fps overlapping by
 80 % (N = 170 sequences, T = 70), the first D / 3 of their 44 markers in file order (the thesis
@@ -122,6 +123,33 @@ def real_fit(data_dir: str, K: int, D: int):
           f"{abs(trace[-1] - trace[-2]) / abs(trace[-2]):.1e} (tolerance {model.tol:.0e})")
 
 
+def cuts_fit(data_dir: str, K: int, bound_seconds: float):
+    """One Multi-GPDS fit, default settings, on every HDM05 cut clip of DATA_DIR/hdm05-cuts (188
+    clips, each one sequence resampled to T = 70; D = 93), 60 % removed by Algorithm 1 per clip
+    (the benchmark's damage, repetition 0)."""
+    from pathlib import Path
+
+    from mocapfill import benchmark, pipeline
+    paths = sorted(str(p) for p in (Path(data_dir) / "hdm05-cuts").glob("*.c3d"))
+    mask = benchmark.MaskOptions(ratio=0.6, algorithm=1, lam=2.0, unit="marker", units_frac=1.0)
+    options = benchmark.BenchmarkOptions(methods=("mgpds",), ratios=(0.6,), repetitions=1, mask=mask,
+                                         processing=pipeline.Processing(length=70))
+    recordings = benchmark.load(paths, options)
+    seed = benchmark.cell_seed(0, 0, 0)
+    removed = [benchmark.damage(r, mask, np.random.default_rng([seed, 0, j])) for j, r in enumerate(recordings)]
+    damaged = [np.where(m, np.nan, r.values) for r, m in zip(recordings, removed)]
+    started = time.perf_counter()
+    filled = pipeline.complete(recordings, damaged, get("mgpds")(n_factors=K), np.random.default_rng([seed, 1]),
+                               options.processing)
+    seconds = time.perf_counter() - started
+    N, T, D = filled.completion.mean.shape
+    info = filled.completion.info
+    print(f"HDM05 cut clips (N={N} T={T} D={D}, 60% missing by Algorithm 1): whole fit, default settings: "
+          f"{seconds:.1f} s (target < 300 s), {info['iterations']} iterations, converged {info['converged']}; "
+          f"{seconds / bound_seconds:.0f} x the bounding product of this size, i.e. "
+          f"{seconds / bound_seconds / max(info['iterations'], 1):.2f} products per iteration")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--full", action="store_true")
@@ -131,6 +159,8 @@ def main():
     ap.add_argument("--D", type=int, default=93)
     ap.add_argument("--K", type=int, default=64)
     ap.add_argument("--real", metavar="DATA_DIR", help="also time a whole fit on the HDM05 trials in DATA_DIR")
+    ap.add_argument("--cuts", metavar="DATA_DIR", help="also time a whole fit on the 188 HDM05 cut clips of "
+                                                       "DATA_DIR/hdm05-cuts (give --N 188)")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     N, T, D, K = args.N, args.T, args.D, args.K
@@ -173,6 +203,8 @@ def main():
         del s, model
     if args.real:
         real_fit(args.real, args.K, args.D)
+    if args.cuts:
+        cuts_fit(args.cuts, args.K, bound_seconds)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(f"peak memory: {peak:.0f} MB (target < 2048)")
 

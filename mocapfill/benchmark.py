@@ -24,7 +24,6 @@ mixes.
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import hashlib
 import json
@@ -35,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import formats, methods, parallel, pipeline
+from . import cycles, formats, methods, parallel, pipeline
 from .damage import MaskOptions, damage
 from .errors import InputError, InternalError, MocapfillError, UsageError
 from .outputs import output_folder, remove_stale_parts, write_json, write_text
@@ -63,6 +62,7 @@ class BenchmarkOptions:
     classes: tuple | None = None  # one class name per file, or None
     stl: bool = False
     classify: bool = False
+    cycles: str | None = None  # --cycles SPEC: each cycle of each trial is one recording
 
 
 def cell_seed(seed: int, ratio_index: int, repetition: int) -> int:
@@ -124,7 +124,7 @@ def run_cell(recordings: list[Recording], method_name: str, params: dict, ratio:
         if loadings is not None:
             row["sharing"] = sharing_distances(np.asarray(loadings), seq_class, names).tolist()
         if options.classify and not np.isnan(filled.completion.mean).any():  # no k-NN on unfilled sequences
-            truth = truth_sequences(recordings, filled.sequences, options.processing)
+            truth = truth_sequences(recordings, filled, options.processing)
             row["knn_excess"] = knn_error(filled.completion.mean, truth, seq_class) - knn_error(truth, truth, seq_class)
     return row
 
@@ -141,10 +141,14 @@ def sharing_distances(loadings: np.ndarray, seq_class: list[str], names: list[st
     return d
 
 
-def truth_sequences(recordings, damaged_set, processing) -> np.ndarray:
-    """The complete recordings cut and resampled like the damaged set, in its normalised units."""
-    complete = pipeline.build_sequences(recordings, [r.values for r in recordings], processing)
-    return damaged_set.normalise(complete.denormalise(complete.Y))
+def truth_sequences(recordings, filled, processing) -> np.ndarray:
+    """The complete recordings cut, resampled (and put in the same body frames) like the damaged
+    set, in its normalised units."""
+    values = [r.values for r in recordings]
+    if filled.body_frames is not None:
+        values = [f.to_body(v) for f, v in zip(filled.body_frames, values)]
+    complete = pipeline.build_sequences(recordings, values, processing)
+    return filled.sequences.normalise(complete.denormalise(complete.Y))
 
 
 def knn_error(queries: np.ndarray, reference: np.ndarray, labels: list[str], k: int = KNN) -> float:
@@ -178,7 +182,7 @@ def cell_key(digests: list[str], method_name: str, params: dict, ratio: float, r
                 "mask": dataclasses.asdict(dataclasses.replace(options.mask, ratio=ratio)),
                 "processing": dataclasses.asdict(options.processing), "rate": options.rate,
                 "common_markers": options.common_markers, "classes": options.classes,
-                "stl": options.stl, "classify": options.classify}
+                "stl": options.stl, "classify": options.classify, "cycles": options.cycles}
     return hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
@@ -201,6 +205,35 @@ def load(paths: list[str], options: BenchmarkOptions) -> list[Recording]:
     return recordings
 
 
+def cut_cycles(recordings: list[Recording], spec: str, classes: tuple | None):
+    """--cycles: every cycle of every trial becomes a recording of its own (so Algorithm 1 or 2
+    damages each cycle on its own, the thesis's setting); frames outside the cycles are left out.
+    A trial in which `auto` finds no repetition stays whole (its windows), and is reported.
+    Returns the recordings, their classes (the file's, else the cut table's, else None) and a
+    line per trial saying what was found."""
+    parsed = cycles.parse(spec)
+    table = cycles.read_table(parsed.table) if parsed.kind == "table" else None
+    if table is not None:
+        cycles.check_table_files(table, [r.path for r in recordings])
+    out, out_classes, found = [], [], []
+    for i, r in enumerate(recordings):
+        c = cycles.find(r, parsed, table)
+        found.append({"file": r.path, "cycles": len(c.spans), "note": c.note})
+        if not c.found:
+            out.append(r)
+            out_classes.append(classes[i] if classes else None)
+            continue
+        for k, (a, b) in enumerate(c.spans):
+            out.append(dataclasses.replace(r, values=r.values[a:b], original=r.values[a:b].copy(),
+                                           path=f"{r.path}[{a}:{b}]", events=None))
+            out_classes.append(classes[i] if classes else c.classes[k])
+    if all(c is None for c in out_classes):
+        return out, None, found
+    if any(c is None for c in out_classes):
+        raise UsageError("--cycles: some cycles have a class and some do not; give --classes for every file")
+    return out, tuple(out_classes), found
+
+
 def classes_for(paths: list[str], manifest: str | None = None, pattern: str | None = None) -> tuple | None:
     """One class per file, from a `path,class` manifest (paths matched as given, resolved, or by
     file name) or from a regular expression on the file name (its first group, else the match)."""
@@ -219,23 +252,15 @@ def classes_for(paths: list[str], manifest: str | None = None, pattern: str | No
             out.append(m.group(1) if m.groups() else m.group(0))
         return tuple(out)
     if manifest:
-        formats.check_readable(manifest)
-        try:
-            with open(manifest, newline="", encoding="utf-8") as handle:
-                rows = list(csv.DictReader(handle))
-        except (UnicodeDecodeError, csv.Error) as exc:
-            raise InputError(manifest, f"is not a CSV manifest ({exc})") from None
-        if not rows or not {"path", "class"} <= set(rows[0]):
-            raise InputError(manifest, "needs the columns path,class")
-        base = Path(manifest).resolve().parent
+        rows = formats.read_manifest(manifest, ("path", "class"), "manifest")
         table = {}
         for row in rows:
-            table[row["path"]] = row["class"]
-            table[str((base / row["path"]).resolve())] = row["class"]
-            table.setdefault(Path(row["path"]).name, row["class"])
+            keys = formats.path_keys(manifest, row["path"])
+            table[keys[0]] = table[keys[1]] = row["class"]
+            table.setdefault(keys[2], row["class"])
         out = []
         for p in paths:
-            key = next((k for k in (p, str(Path(p).resolve()), Path(p).name) if k in table), None)
+            key = formats.lookup_key(p, table)
             if key is None:
                 raise InputError(manifest, f"gives no class for {p}")
             out.append(table[key])
@@ -249,7 +274,10 @@ def run(paths: list[str], out_dir, options: BenchmarkOptions, progress=None):
     for r in options.ratios:
         if not 0 < r < 1:
             raise UsageError(f"--ratios: {r} is not in (0, 1)")
-    if (options.stl or options.classify) and not options.classes:
+    if options.cycles:
+        cycles.parse(options.cycles)
+    table_classes = bool(options.cycles and options.cycles.startswith("table:"))  # the table may give them
+    if (options.stl or options.classify) and not options.classes and not table_classes:
         raise UsageError("--stl and --classify need classes: give --classes MANIFEST.csv or --class-pattern REGEX")
     if options.classes and len(set(options.classes)) < 2 and options.classify:
         raise UsageError("--classify needs at least two classes")
@@ -269,6 +297,19 @@ def _run_grid(paths: list[str], out_dir: Path, options: BenchmarkOptions, per_me
     """The grid of `run` in an output folder that is this run's."""
     recordings = load(paths, options)
     digests = [formats.file_digest(p) for p in paths]
+    found = None
+    if options.cycles:
+        recordings, classes, found = cut_cycles(recordings, options.cycles, options.classes)
+        spec = cycles.parse(options.cycles)
+        if spec.kind == "table":
+            digests.append(formats.file_digest(spec.table))
+        for line in found:
+            log.info("%s: %s", line["file"], line["note"])
+        options = dataclasses.replace(options, classes=classes)
+        if options.processing.length is None:  # every cycle resampled to the median cycle length
+            median = int(np.median([r.frames for r in recordings]))
+            options = dataclasses.replace(options, processing=dataclasses.replace(options.processing,
+                                                                                  length=max(2, median)))
     cells_dir = out_dir / "cells"
     remove_stale_parts(cells_dir)
     tasks, outcomes = [], []
@@ -303,11 +344,14 @@ def _run_grid(paths: list[str], out_dir: Path, options: BenchmarkOptions, per_me
         summary["classes"] = report.summarise_classes(rows, list(options.methods), list(options.ratios),
                                                       sorted(set(options.classes)))
     summary["files"] = list(paths)
+    if found is not None:
+        summary["cycles"] = found
     summary["seconds"] = round(time.time() - started, 2)
     summary["cells_reused"] = len(outcomes) - len(fresh)
     summary["options"] = {"algorithm": options.mask.algorithm, "lam": options.mask.lam, "unit": options.mask.unit,
                           "units_frac": options.mask.units_frac, "repetitions": options.repetitions,
                           "seed": options.seed, "stl": options.stl, "classify": options.classify,
+                          "cycles": options.cycles,
                           **dataclasses.asdict(options.processing)}
     report.write_benchmark(out_dir, table, summary)
     return table, summary

@@ -126,6 +126,13 @@ rate_option = click.option("--rate", type=float, default=None, callback=_check_r
 
 
 def processing_options(f):
+    f = click.option("--cycles", default=None, metavar="SPEC",
+                     help="Fit movement cycles instead of fixed windows: auto (found in the motion), files (each file one clip), "
+                          "events:LABEL[:CONTEXT] (C3D events, e.g. 'events:Foot Strike:Left') or "
+                          "table:FILE.csv (rows path,start,stop[,class]; frames, or seconds as 1.5s).")(f)
+    f = click.option("--frame", type=click.Choice(["lab", "body"]), default="lab", show_default=True,
+                     help="Fit joint methods in the lab's coordinates or in a frame that moves with the body "
+                          "(centre and heading removed, estimated from the observed markers).")(f)
     f = click.option("--fps", type=float, default=None, help="Internal rate the segments are resampled to first.")(f)
     f = click.option("--length", type=int, default=None, help="Fixed sequence length T (default: the mean).")(f)
     f = click.option("--overlap", type=float, default=0.0, show_default=True,
@@ -224,17 +231,20 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 @click.option("--ends", type=click.Choice(["fill", "leave"]), default="fill", show_default=True,
               help="Fill the gaps that touch the first or last frame (from the other markers), or leave them.")
 @rate_option
-def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, seed, jobs, scheduler,
-           common_markers, per_file, skip_existing, max_sd, no_plots, validate, max_gap, ends, rate):
+def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, frame, cycles, seed, jobs,
+           scheduler, common_markers, per_file, skip_existing, max_sd, no_plots, validate, max_gap, ends, rate):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
     from . import pipeline
     from .repair import DEFAULT_METHOD, REPAIR_PROCESSING, RepairOptions, estimate_text, run
     if jobs < 1:
         raise UsageError("--jobs must be at least 1")
     given = (segment_seconds, length, fps) != (None, None, None) or overlap != 0.0
+    import dataclasses
+    from . import cycles as cycles_module
+    cycles_module.parse(cycles)  # a malformed spec stops here, before any file is read
+    processing = pipeline.Processing(segment_seconds, overlap, length, fps) if given else REPAIR_PROCESSING
     options = RepairOptions(method=method or DEFAULT_METHOD, params=tuple(parse_params(params)),
-                            processing=pipeline.Processing(segment_seconds, overlap, length, fps) if given
-                            else REPAIR_PROCESSING,
+                            processing=dataclasses.replace(processing, frame=frame), cycles=cycles,
                             seed=seed, rate=rate, common_markers=common_markers, per_file=per_file, jobs=jobs,
                             skip_existing=skip_existing, scheduler=scheduler, max_sd=max_sd, plots=not no_plots,
                             validate=validate, max_gap=parse_length(max_gap), ends=ends)
@@ -280,7 +290,7 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
 @click.option("--classify", is_flag=True, help="Excess 3-NN misclassification of the reconstructions (A.2.1).")
 @rate_option
 def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, unit, units_frac, segment_seconds,
-              overlap, length, fps, params, seed, jobs, scheduler, common_markers, manifest, class_pattern, stl,
+              overlap, length, fps, frame, cycles, params, seed, jobs, scheduler, common_markers, manifest, class_pattern, stl,
               classify, rate):
     """Damage complete recordings, fill them with each method, and tabulate the RMSE."""
     from . import methods as registry
@@ -310,8 +320,8 @@ def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, 
                                unit=unit, segment_seconds=segment_seconds, units_frac=units_frac, rate=rate)
     paths = expand_paths(files)
     options = BenchmarkOptions(methods=tuple(names), ratios=ratio_values, repetitions=repetitions, mask=mask_options,
-                               processing=pipeline.Processing(segment_seconds, overlap, length, fps),
-                               params=tuple(triples), seed=seed, rate=rate, common_markers=common_markers, jobs=jobs,
+                               processing=pipeline.Processing(segment_seconds, overlap, length, fps, frame),
+                               cycles=cycles, params=tuple(triples), seed=seed, rate=rate, common_markers=common_markers, jobs=jobs,
                                scheduler=scheduler, classes=classes_for(paths, manifest, class_pattern),
                                stl=stl, classify=classify)
     table, summary = run(paths, out_dir, options, progress=Progress("benchmark"))

@@ -25,6 +25,7 @@ class Processing:
     overlap: float = 0.0
     length: int | None = None
     fps: float | None = None
+    frame: str = "lab"  # "body": fit in a frame that moves with the body (bodyframe.py), map back
 
     def __post_init__(self):
         if self.segment_seconds is not None and not self.segment_seconds > 0:
@@ -35,6 +36,8 @@ class Processing:
             raise UsageError(f"--length {self.length}: must be at least 2")
         if self.fps is not None and not self.fps > 0:
             raise UsageError(f"--fps {self.fps}: must be positive")
+        if self.frame not in ("lab", "body"):
+            raise UsageError(f"--frame {self.frame!r}: give lab or body")
 
     def needs_rate(self) -> bool:
         return self.segment_seconds is not None or self.fps is not None
@@ -100,21 +103,30 @@ def unobserved_markers(recording: Recording, values: np.ndarray | None = None) -
     return [names[i] for i, cols in enumerate(groups) if np.isnan(values[:, cols]).all()]
 
 
-def build_sequences(recordings: list[Recording], values: list[np.ndarray], processing: Processing) -> sequences.SequenceSet:
+def build_sequences(recordings: list[Recording], values: list[np.ndarray], processing: Processing,
+                    spans: list[list[tuple[int, int]]] | None = None) -> sequences.SequenceSet:
+    """`spans`, when given, are each recording's cycles (cycles.py): the pieces, instead of
+    fixed-time segments; frames outside them are not in the set."""
     segment_frames, overlap, factors = [], [], []
     for r in recordings:
-        if processing.needs_rate():
+        if processing.needs_rate() and spans is None:
             rate = require_rate(r, "--segment-seconds and --fps are in seconds")
-        if processing.segment_seconds is not None:
+        if spans is not None:
+            segment_frames.append(None)
+            overlap.append(0)
+        elif processing.segment_seconds is not None:
             seg = max(2, int(round(processing.segment_seconds * rate)))
             segment_frames.append(seg)
             overlap.append(min(seg - 1, int(round(processing.overlap * seg))))
         else:
             segment_frames.append(None)
             overlap.append(0)
-        factors.append(processing.fps / rate if processing.fps else 1.0)
-    return sequences.build(values, length=processing.length, segment_frames=segment_frames,
-                           overlap=overlap, fps_factor=factors)
+        factors.append(processing.fps / rate if processing.fps and spans is None else 1.0)
+    length = processing.length
+    if spans is not None and length is None:  # cycles: every one resampled to the median length
+        length = max(2, int(np.median([b - a for s in spans for a, b in s])))
+    return sequences.build(values, length=length, segment_frames=segment_frames,
+                           overlap=overlap, fps_factor=factors, spans=spans)
 
 
 @dataclasses.dataclass
@@ -123,27 +135,54 @@ class Filled:
     sd: list[np.ndarray] | None         # posterior standard deviation, data units (None: no model variance)
     completion: methods.Completion
     sequences: sequences.SequenceSet
+    body_frames: list | None = None     # with Processing(frame="body"): each recording's frame
+
+
+def body_frames(recordings: list[Recording], values: list[np.ndarray], processing: Processing) -> list | None:
+    """Each marker recording's body frame, estimated from its observed values (BVH channels
+    keep their own frame: their root channels already carry the body's place and heading)."""
+    if processing.frame != "body" or recordings[0].kind != "markers":
+        return None
+    from . import bodyframe
+    smooth = [int(round(BODY_FRAME_SMOOTHING * r.rate)) if r.rate else 0 for r in recordings]
+    return [bodyframe.estimate(v, smooth=k) for v, k in zip(values, smooth)]
+
+
+# the body frame is averaged over a quarter second: estimated per frame from damaged data it
+# jitters, and every fill moves with it (HDM_bd, cycles, 60 % removed: interp 50.4 mm unsmoothed,
+# 40.0 smoothed, 40.3 in the lab frame)
+BODY_FRAME_SMOOTHING = 0.25  # s
 
 
 def complete(recordings: list[Recording], values: list[np.ndarray], method: methods.Method,
-             rng: np.random.Generator, processing: Processing, meet_data: bool = False) -> Filled:
+             rng: np.random.Generator, processing: Processing, meet_data: bool = False,
+             spans: list[list[tuple[int, int]]] | None = None) -> Filled:
     """Fill the NaN of `values` (one array per recording, same channels) with `method`. With
     `meet_data`, each gap's fill is shifted by the model's residual (observed - fitted) at the
     frames before and after the gap, interpolated linearly across it, so the fill meets the
-    data at both ends (a model fitted at 30 fps and mapped back otherwise steps into a gap)."""
-    seqs = build_sequences(recordings, values, processing)
+    data at both ends (a model fitted at 30 fps and mapped back otherwise steps into a gap).
+    With `spans` (cycles), frames outside every cycle come back NaN."""
+    frames = body_frames(recordings, values, processing)
+    lab_values = values
+    if frames is not None:
+        values = [f.to_body(v) for f, v in zip(frames, values)]
+    seqs = build_sequences(recordings, values, processing, spans)
     log.info("%s on %d sequences x %d frames x %d dims, %.1f%% missing", method.name, *seqs.Y.shape,
              100 * np.isnan(seqs.Y).mean())
     context = methods.FitContext(units_per_value=seqs.scale, offset=seqs.mean, kind=recordings[0].kind)
     completion = method.fit(seqs.Y, rng, context)
     back, variance = seqs.to_frames(completion.mean, completion.variance)
+    if frames is not None:  # back to the lab: the same centre and heading, so exactly inverse
+        back = [f.to_lab(b) for f, b in zip(frames, back)]
+        variance = None if variance is None else [f.variance_to_lab(v) for f, v in zip(frames, variance)]
+        values = lab_values
     if meet_data:
         back = [b + gap_bridge(v - b) for v, b in zip(values, back)]
     filled = [np.where(np.isnan(v), b, v) for v, b in zip(values, back)]
     sd = None
     if variance is not None:
         sd = [np.where(np.isnan(v), np.sqrt(np.maximum(var, 0.0)), 0.0) for v, var in zip(values, variance)]
-    return Filled(filled, sd, completion, seqs)
+    return Filled(filled, sd, completion, seqs, frames)
 
 
 def gap_bridge(residual: np.ndarray) -> np.ndarray:

@@ -36,6 +36,7 @@ class Recording:
     source: Any = None
     original: np.ndarray | None = None
     joint_of_channel: list[str] | None = None  # BVH: the joint each channel belongs to
+    events: list[tuple[str, str, int]] | None = None  # C3D events: (label, context, frame index)
 
     def __post_init__(self):
         self.values = np.asarray(self.values, dtype=np.float64)
@@ -100,7 +101,8 @@ class Recording:
         index = {n: i for i, n in enumerate(self.names)}
         cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in names])
         return Recording(self.values[:, cols], [self.labels[index[n]] for n in names], self.rate,
-                         self.units, self.kind, self.path, self.format, None, self.original[:, cols])
+                         self.units, self.kind, self.path, self.format, None, self.original[:, cols],
+                         events=self.events)
 
     def gap_summary(self) -> dict:
         """Counts a user wants from `info`: missing fraction, number of gaps, longest gap (frames)."""

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, formats, methods, parallel, pipeline, scoring
+from . import __version__, cycles, formats, methods, parallel, pipeline, scoring
 from .errors import InternalError, MocapfillError, UsageError
 from .outputs import (first_blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_png,
                       write_text)
@@ -68,6 +68,7 @@ class RepairOptions:
     validate: bool = True  # hide a few percent of the observed values and report the error on them
     max_gap: tuple | None = None  # (length, "frames" | "s"): longer gaps are left missing
     ends: str = "fill"  # "leave": gaps that touch the first or last frame are left missing
+    cycles: str | None = None  # --cycles SPEC: a joint method fits the trials' cycles (cycles.py)
 
 
 # --validate hides about this fraction of the observed values, in gaps shaped like the file's own
@@ -123,18 +124,20 @@ class Scan:
 
 
 def repair_group(results: list[FileResult], targets: dict, keep: set, options: RepairOptions, seed: int,
-                 donors: dict | None = None, stamps: dict | None = None) -> list[FileResult]:
+                 donors: dict | None = None, stamps: dict | None = None, spans: dict | None = None) -> list[FileResult]:
     """Read, fit and write one group of files (run in a worker): each output is written as soon
     as the group is fitted, so a crash loses only the groups that were running. `donors` names,
     per file, the other files of its marker set that observe a marker it never does; `stamps`
-    the fingerprint of each file's output (inputs and options), recorded beside it."""
+    the fingerprint of each file's output (inputs and options), recorded beside it; `spans` each
+    file's cycles (--cycles)."""
     paths = [r.input for r in results]
     recordings = [formats.read(p, rate=options.rate) for p in paths]
     if len(recordings) > 1 or options.common_markers:
         matched = pipeline.match_markers(recordings, common=options.common_markers)
         recordings = [_restricted(full, sub) if options.common_markers and sub is not full else sub
                       for full, sub in zip(recordings, matched)]
-    filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed)
+    cycle_spans = [spans[p] for p in paths] if spans is not None else None
+    filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans)
     out = []
     for k, (p, r, values) in enumerate(zip(paths, recordings, filled_values)):
         result = dataclasses.replace(results[k], validation=checks[k])
@@ -195,21 +198,21 @@ def _deliver(recording: Recording, values: np.ndarray, target: Path, sides: dict
         result.uncertainty = result.plot = None
 
 
-def _fit_observed(recordings: list[Recording], options: RepairOptions, seed: int):
+def _fit_observed(recordings: list[Recording], options: RepairOptions, seed: int, spans: list | None = None):
     """_fit_group without the markers no file of the group observes (they come back as NaN, and
     their names are returned: `repair_group` fills them from donors or reports them)."""
     if recordings[0].kind != "markers":
-        return (*_fit_group(recordings, options, seed), [])
+        return (*_fit_group(recordings, options, seed, spans), [])
     seen = set()
     for r in recordings:
         seen |= set(r.names) - set(pipeline.unobserved_markers(r))
     names = recordings[0].names
     absent = [n for n in names if n not in seen]
     if not absent:
-        return (*_fit_group(recordings, options, seed), [])
+        return (*_fit_group(recordings, options, seed, spans), [])
     present = [n for n in names if n in seen]
     cols = np.concatenate([np.arange(3 * i, 3 * i + 3) for i, n in enumerate(names) if n in seen])
-    values, sds, note, checks = _fit_group([r.select_markers(present) for r in recordings], options, seed)
+    values, sds, note, checks = _fit_group([r.select_markers(present) for r in recordings], options, seed, spans)
 
     def expand(arrays):
         out = []
@@ -270,18 +273,38 @@ def _donors(sets: list[list[str]], scans: dict) -> dict:
     return out
 
 
-def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
+def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, spans: list | None = None):
     """Fill a group's gaps from every observed value (what is written) and, with --validate, fit
     it again with about 3 % of the observed values hidden, only to measure the error on those:
-    the estimate never changes the written fills."""
+    the estimate never changes the written fills. `spans` (--cycles) are each file's cycles: a
+    joint method fits the cycles of the group's files together; a file with none (auto found no
+    repetition) is fitted by windows on its own terms."""
     method = methods.get(options.method).from_params(dict(options.params))
     pipeline.check_memory(recordings, method)
+    if spans is not None and not method.single_trial and not all(spans):
+        with_cycles = [k for k, s in enumerate(spans) if s]
+        without = [k for k, s in enumerate(spans) if not s]
+        parts = {}
+        if with_cycles:
+            parts["c"] = _fit_group([recordings[k] for k in with_cycles], options, seed, [spans[k] for k in with_cycles])
+        parts["w"] = _fit_group([recordings[k] for k in without], options, seed)
+        order = [("c", with_cycles.index(k)) if spans[k] else ("w", without.index(k)) for k in range(len(spans))]
+        values = [parts[g][0][i] for g, i in order]
+        sds = None if any(p[1] is None for p in parts.values()) else [parts[g][1][i] for g, i in order]
+        note = "; ".join(dict.fromkeys(p[2] for p in parts.values() if p[2])) or None
+        return values, sds, note, [parts[g][3][i] for g, i in order]
+    use_cycles = spans is not None and not method.single_trial
+    across = spans is not None and options.method == "local" and recordings[0].kind == "markers"
     # a single-trial method (pmm, kalman, spline) sees each file whole, at its native rate
     processing = pipeline.Processing() if method.single_trial else options.processing
 
     def fill(values):
         # a joint method's fill, fitted at the internal rate, is made to meet the data at both
         # ends of each gap; the single-trial methods are written as published
+        if use_cycles:
+            return _fill_cycles(recordings, values, method, seed, processing, spans)
+        if across:
+            return _fill_local_across(values, method, spans, [r.rate for r in recordings])
         return pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
                                  meet_data=not method.single_trial)
 
@@ -292,6 +315,38 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int):
         check = fill([np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)])
         checks = [_validation(r, f, h) for r, f, h in zip(recordings, check.values, hidden)]
     return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
+
+
+def _fill_local_across(values, method, spans, rates) -> pipeline.Filled:
+    """`local` with a third predictor: every cycle of the group's files predicted from the other
+    cycles (methods/repetitions.py), weighted against the rigid and PCA fills by the same
+    pretend-gap errors. Frames outside every cycle get the two usual predictors."""
+    from .methods import Completion, repetitions
+    across, checks = repetitions.predictions(values, spans, rates=rates)
+    done = [method.fill_trial(v, across=(a, c)) for v, a, c in zip(values, across, checks)]
+    gaps, covered = sum(d.gaps for d in done), sum(d.covered for d in done)
+    info = {"gaps": gaps, "covered": covered}
+    if covered < gaps:
+        info["unfilled"] = f"local filled {covered} of {gaps} gaps"
+    filled = [np.where(np.isnan(v), d.values, v) for v, d in zip(values, done)]
+    sd = [np.where(np.isnan(v), d.sd, 0.0) for v, d in zip(values, done)]
+    return pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None)
+
+
+def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipeline.Filled:
+    """The cycles of every file fitted jointly by `method` (each cycle one sequence, resampled to
+    the median cycle length), then every frame outside the cycles by the single-trial default,
+    which sees the cycles' fills as data. The sd is the joint model's inside the cycles and the
+    default's outside."""
+    cycle_processing = dataclasses.replace(processing, segment_seconds=None, overlap=0.0, fps=None)
+    joint = pipeline.complete(recordings, values, method, np.random.default_rng(seed), cycle_processing,
+                              meet_data=True, spans=spans)
+    rest = pipeline.complete(recordings, joint.values, methods.get(DEFAULT_METHOD)(), np.random.default_rng(seed),
+                             pipeline.Processing())
+    sd = None
+    if joint.sd is not None and rest.sd is not None:
+        sd = [np.where(np.isnan(j), r_sd, j_sd) for j, j_sd, r_sd in zip(joint.values, joint.sd, rest.sd)]
+    return pipeline.Filled(rest.values, sd, joint.completion, joint.sequences, joint.body_frames)
 
 
 def max_gap_frames(max_gap: tuple | None, recording: Recording) -> int | None:
@@ -390,6 +445,14 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         raise UsageError(f"--max-sd needs a method with posterior variances; {options.method} has none "
                          f"(for example: {', '.join(n for n in methods.names() if methods.get(n).has_variance)})")
     paths = unique_inputs(paths)
+    spec = cycles.parse(options.cycles)
+    if spec is not None and methods.get(options.method).single_trial and options.method != "local":
+        raise UsageError(f"--cycles needs local (the default, which then predicts from the other repetitions too) "
+                         f"or a joint method fitted across the cycles (for example mgpds); {options.method} "
+                         f"fits each trial on its own")
+    table = cycles.read_table(spec.table) if spec is not None and spec.kind == "table" else None
+    if table is not None:
+        cycles.check_table_files(table, paths)
     targets = output_names(paths, out_dir, sides=SIDE_FILES)
     results = {p: FileResult(input=p) for p in paths}
     started = time.time()
@@ -402,9 +465,15 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         # values are dropped again and each group reads its own files when it is fitted, so memory
         # holds the groups being fitted, never the whole archive
         scans: dict[str, Scan] = {}
+        spans: dict[str, list] = {}  # --cycles: each file's cycles, found now so a bad file fails alone
         for p in [p for p in paths if results[p].error is None]:
             try:
-                scans[p] = Scan.of(formats.read(p, rate=options.rate), formats.file_digest(p))
+                recording = formats.read(p, rate=options.rate)
+                scans[p] = Scan.of(recording, formats.file_digest(p))
+                if spec is not None:
+                    found = cycles.find(recording, spec, table)
+                    spans[p] = found.spans
+                    results[p].note = found.note
             except MocapfillError as exc:
                 results[p].error = str(exc)
             except Exception as exc:  # a bug on one file must not stop the batch
@@ -412,7 +481,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         for p in [p for p in scans if scans[p].empty]:  # nothing observed: nothing to fill from
             _write_unchanged(p, targets[p], results[p], options.rate)
         readable = [p for p in scans if not scans[p].empty]
-        if options.per_file or methods.get(options.method).single_trial:
+        if options.per_file or (methods.get(options.method).single_trial and spec is None):
             groups = [[p] for p in readable]
         elif options.common_markers:  # one joint fit on the markers every file has
             groups = [readable] if readable else []
@@ -429,7 +498,8 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
                 results[p].group = i
         # a group's fingerprint covers its inputs' bytes and the options: it seeds the fit (so a
         # file's repair does not depend on its place in the command) and stamps each output
-        prints = {tuple(g): fill_fingerprint([scans[p].digest for p in g], options) for g in groups}
+        extra = [formats.file_digest(spec.table)] if table is not None else []  # the cuts are input too
+        prints = {tuple(g): fill_fingerprint([scans[p].digest for p in g] + extra, options) for g in groups}
         stamps = {p: output_fingerprint(prints[tuple(g)], k, options) for g in groups for k, p in enumerate(g)}
         done_before = set()
         if options.skip_existing:
@@ -445,7 +515,8 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         groups = [g for g in groups if not set(g) <= done_before]
         tasks = [([results[p] for p in g], {p: targets[p] for p in g}, {p for p in g if p in done_before},
                   options, int(prints[tuple(g)][:15], 16), {p: donors.get(p, {}) for p in g},
-                  {p: stamps[p] for p in g}) for g in groups]
+                  {p: stamps[p] for p in g}, {p: spans[p] for p in g} if spec is not None else None)
+                 for g in groups]
 
         def collect(index, outcome):
             for k, p in enumerate(groups[index]):
@@ -465,6 +536,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
             "params": dict(options.params),
             "seed": options.seed,
             "processing": dataclasses.asdict(options.processing),
+            "cycles": options.cycles,
             "max_sd": options.max_sd,
             "max_gap": None if options.max_gap is None else {"length": options.max_gap[0], "unit": options.max_gap[1]},
             "ends": options.ends,

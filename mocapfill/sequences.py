@@ -197,11 +197,13 @@ class SequenceSet:
 
 
 def build(values_list: list[np.ndarray], length: int | None = None, segment_frames: list[int | None] | int | None = None,
-          overlap: int | list[int] = 0, fps_factor: list[float] | None = None) -> SequenceSet:
+          overlap: int | list[int] = 0, fps_factor: list[float] | None = None,
+          spans: list[list[tuple[int, int]]] | None = None) -> SequenceSet:
     """Cut, resample and normalise the recordings' values (each [frames, D], same D).
 
     `segment_frames` and `overlap` are per recording (or one value for all). T is `length`, else
-    the mean piece length times the recording's `fps_factor` (internal rate / native rate)."""
+    the mean piece length times the recording's `fps_factor` (internal rate / native rate).
+    `spans` gives each recording's pieces instead (cycles; frames outside them are left out)."""
     if not values_list:
         raise UsageError("no recordings to build sequences from")
     D = values_list[0].shape[1]
@@ -211,7 +213,12 @@ def build(values_list: list[np.ndarray], length: int | None = None, segment_fram
     seg = segment_frames if isinstance(segment_frames, list) else [segment_frames] * count
     ovl = overlap if isinstance(overlap, list) else [overlap] * count
     factors = fps_factor or [1.0] * count
-    pieces = [Piece(r, a, b) for r, v in enumerate(values_list) for a, b in cut(v.shape[0], seg[r], ovl[r])]
+    if spans is not None:
+        pieces = [Piece(r, a, b) for r, s in enumerate(spans) for a, b in s]
+        if not pieces:
+            raise UsageError("no cycle to build sequences from")
+    else:
+        pieces = [Piece(r, a, b) for r, v in enumerate(values_list) for a, b in cut(v.shape[0], seg[r], ovl[r])]
     if length is None:
         length = int(round(np.mean([p.length * factors[p.recording] for p in pieces])))
     if length < 2:

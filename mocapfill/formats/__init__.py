@@ -32,6 +32,35 @@ def _module(fmt: str):
     return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5}[fmt]
 
 
+def read_manifest(path, required: tuple, what: str) -> list[dict]:
+    """The rows of a CSV file of paths (a class manifest, a cut table), checked to have the
+    `required` columns; any problem is one InputError naming the file."""
+    import csv
+    check_readable(path)
+    try:
+        with open(path, newline="", encoding="utf-8") as handle:
+            rows = list(csv.DictReader(handle))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise InputError(path, f"is not a CSV {what} ({exc})") from None
+    if not rows or not set(required) <= set(rows[0]):
+        raise InputError(path, f"needs the columns {','.join(required)}")
+    return rows
+
+
+def path_keys(manifest, name: str) -> list[str]:
+    """The keys a manifest's path is matched by: as written, resolved against the manifest's
+    folder, and the bare file name."""
+    from pathlib import Path as _Path
+    base = _Path(manifest).resolve().parent
+    return [name, str((base / name).resolve()), _Path(name).name]
+
+
+def lookup_key(path: str, table: dict) -> str | None:
+    """The key of `table` (built with path_keys) that names the input `path`, if any."""
+    from pathlib import Path as _Path
+    return next((k for k in (path, str(_Path(path).resolve()), _Path(path).name) if k in table), None)
+
+
 def check_readable(path) -> Path:
     path = Path(path)
     if path.is_dir():

@@ -131,6 +131,7 @@ def read(path: Path, rate=None) -> Recording:
             units = _text(reader.get("POINT:UNITS").string_value) or "mm"
         except Exception:
             pass
+        events = _events(reader, point_rate, lay["first_frame"])
         handle.seek(lay["start"])
         raw = handle.read(lay["frames"] * lay["frame_words"] * lay["dtype"].itemsize)
     if not np.isfinite(point_rate) or point_rate <= 0:
@@ -143,7 +144,29 @@ def read(path: Path, rate=None) -> Recording:
     xyz[invalid] = np.nan
     values = xyz.reshape(lay["frames"], 3 * lay["points"])
     lay["labels_raw"] = labels
-    return Recording(values, labels, point_rate, units, "markers", source=lay)
+    return Recording(values, labels, point_rate, units, "markers", source=lay, events=events)
+
+
+def _events(reader, rate: float, first_frame: int) -> list[tuple[str, str, int]]:
+    """The EVENT group as (label, context, frame index in the file): TIMES are (minutes,
+    seconds) from the capture's frame 1, so index = round(t * rate) + 1 - first frame. Only the
+    USED first events count. A file without a readable EVENT group has none."""
+    try:
+        times = reader.get("EVENT:TIMES")
+        if times is None or not np.isfinite(rate) or rate <= 0:
+            return []
+        t = np.asarray(times.float_array, dtype=float).reshape(-1, 2)
+        labels = [_text(x) for x in reader.get("EVENT:LABELS").string_array]
+        contexts_param = reader.get("EVENT:CONTEXTS")
+        contexts = [_text(x) for x in contexts_param.string_array] if contexts_param is not None else []
+        used_param = reader.get("EVENT:USED")
+        used = int(used_param.int16_value) if used_param is not None else len(t)
+    except Exception:  # a malformed EVENT group must not make the points unreadable
+        return []
+    count = max(0, min(used, len(t), len(labels)))
+    seconds = t[:count, 0] * 60.0 + t[:count, 1]
+    return [(labels[i], contexts[i] if i < len(contexts) else "", int(round(seconds[i] * rate)) + 1 - first_frame)
+            for i in range(count) if np.isfinite(seconds[i])]
 
 
 def _ieee_to_dec_bytes(values: np.ndarray) -> np.ndarray:

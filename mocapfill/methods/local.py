@@ -368,8 +368,12 @@ def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.nd
 
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-               template: bool = False, shape: bool = False) -> LocalFill:
+               template: bool = False, shape: bool = False, across: np.ndarray | None = None) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
+    `across` (optional) is a pair of [frames, 3M] predictions of every coordinate from other
+    repetitions of the movement (methods/repetitions.py; NaN where there is none): the
+    predictions, and their cross-fitted versions at the observed frames that score them on the
+    pretend gaps. A third predictor, weighed against the others like them.
 
     Where markers are missing at once (heavy damage), a gap may have no three neighbours
     observed throughout it; later passes let the fills of earlier passes serve as neighbours
@@ -378,11 +382,11 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     X = np.asarray(X, dtype=np.float64)
     args = (neighbours, power, reach_factor, pca, weighting, passes, factors, template, shape)
     if X.shape[1] // 3 > WHOLE_TRIAL:
-        return _by_neighbourhood(X, *args)
-    return _fill_whole(X, *args)
+        return _by_neighbourhood(X, *args, across=across)
+    return _fill_whole(X, *args, across=across)
 
 
-def _by_neighbourhood(X: np.ndarray, *args) -> LocalFill:
+def _by_neighbourhood(X: np.ndarray, *args, across: np.ndarray | None = None) -> LocalFill:
     """local_fill of a trial with many markers, neighbourhood by neighbourhood (see WHOLE_TRIAL)."""
     from scipy.spatial import cKDTree
     F, C = X.shape
@@ -406,7 +410,7 @@ def _by_neighbourhood(X: np.ndarray, *args) -> LocalFill:
             members = list(core) + [m for m in dict.fromkeys(placed[np.r_[np.ravel(near), np.ravel(halo)]].tolist())
                                     if m not in own_markers]
             cols = np.concatenate([np.arange(3 * m, 3 * m + 3) for m in members])
-            part = _fill_whole(X[:, cols], *args)
+            part = _fill_whole(X[:, cols], *args, across=None if across is None else tuple(a[:, cols] for a in across))
             own = slice(0, 3 * len(core))  # the core's markers come first
             core_cols = cols[own]
             values[:, core_cols] = part.values[:, own]
@@ -427,14 +431,14 @@ def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[
 
 def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                 pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-                template: bool = False, shape: bool = False) -> LocalFill:
+                template: bool = False, shape: bool = False, across: np.ndarray | None = None) -> LocalFill:
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
         # frames where nothing is seen carry no neighbours: fill the others, then each coordinate
         # of an empty frame by the line between the frames around it
         inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors, template,
-                            shape)
+                            shape, None if across is None else tuple(a[~empty] for a in across))
         values = np.full(X.shape, np.nan)
         values[~empty] = inner.values
         sd = np.full(X.shape, np.nan)
@@ -463,13 +467,13 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
             checks.append(factor_frames.LeaveOut.of(factor_frames.fit(hidden, factors), Xc))
         frame_model = (full, checks, folds, origin)
     args = (neighbours, power, reach_factor, pca, weighting, frame_model)
-    result = _local_pass(X, *args, line=False, template=template)
+    result = _local_pass(X, *args, line=False, template=template, across=across)
     stalled = not (np.isnan(X) & ~np.isnan(result.values)).any()
     for k in range(passes):
         # the line goes in on the last pass, or as soon as a pass fills nothing new (the same
         # input gives the same pass again; version 2 stopped there and left those gaps empty)
         last = k == passes - 1 or stalled or not np.isnan(result.values).any()
-        more = _local_pass(result.values, *args, line=last, template=template)
+        more = _local_pass(result.values, *args, line=last, template=template, across=across)
         newly = np.isnan(result.values) & ~np.isnan(more.values)
         result.sd = np.where(newly, more.sd, result.sd)
         stalled = not newly.any()
@@ -495,7 +499,8 @@ def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
     return len(gaps), sum(bool(done[s:e, i].all()) for i, s, e in gaps)
 
 
-def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model, line, template=False) -> LocalFill:
+def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model, line, template=False,
+                across=None) -> LocalFill:
     """One pass of local_fill: the gaps of X with neighbours observed throughout (and, with
     `line`, the line across every other gap)."""
     X = np.asarray(X, dtype=np.float64)
@@ -548,6 +553,19 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
                 check = np.where(folds[a:b, None], checks[0].predict(cols, a, b), checks[1].predict(cols, a, b))
                 options["factors"] = (pred[s - a:e - a] + correction + origin[s:e, cols],
                                       pretend_error(data - check, s - a, e - a, reach))
+        # the other repetitions at the same phase, scored cross-fitted: a third predictor where
+        # another applies, and alone only on the last pass, before the line (alone from the
+        # first pass it took gaps that later passes fill better from earlier fills: HDM05
+        # lieDownFloor clips at 50 % damage, 39.2 mm without it, 61.0 with it; letting it alone
+        # where it beat the line on the pretend gaps did no better, 44.3 against 43.7 mm overall)
+        if across is not None and (options or line):
+            a, b = max(0, s - reach), min(F, e + reach)
+            pred = across[0][a:b, 3 * i:3 * i + 3]
+            if np.isfinite(pred[s - a:e - a]).all():
+                correction = _bridge_fill(P[a:b, i] - pred, s - a, e - a)
+                if correction is not None:
+                    check = P[a:b, i] - across[1][a:b, 3 * i:3 * i + 3]
+                    options["repetitions"] = (pred[s - a:e - a] + correction, pretend_error(check, s - a, e - a, reach))
         # a predictor whose fill no marker of this trial could reach from the gap's ends in time is
         # dropped (a PCA regression on a few frames can put a marker metres away)
         options = {name: o for name, o in options.items() if reachable(o[0], P[:, i], s, e, top_speed)}
@@ -674,8 +692,7 @@ class Local(Method):
         gaps = covered = 0
         s = context.units_per_value
         for n in range(len(Y)):
-            result = local_fill(context.to_data(Y[n]), self.neighbours, self.power, self.reach, self.pca, self.weighting,
-                                factors=self.factors, template=self.template, shape=self.shape)
+            result = self.fill_trial(context.to_data(Y[n]))
             mean[n] = context.from_data(result.values)
             var[n] = np.where(np.isnan(result.sd), np.nan, (result.sd / s) ** 2)
             gaps, covered = gaps + result.gaps, covered + result.covered
@@ -684,6 +701,13 @@ class Local(Method):
             info["unfilled"] = (f"local filled {covered} of {gaps} gaps: the others have fewer than three "
                                 f"neighbours observed throughout them and no PCA neighbourhood")
         return Completion(mean=mean, variance=var, info=info)
+
+
+    def fill_trial(self, X: np.ndarray, across: np.ndarray | None = None) -> LocalFill:
+        """local_fill of one marker trial (data units) with this method's settings; `across`:
+        predictions from other repetitions (see local_fill)."""
+        return local_fill(X, self.neighbours, self.power, self.reach, self.pca, self.weighting,
+                          factors=self.factors, template=self.template, shape=self.shape, across=across)
 
 
 def template_fill(X: np.ndarray, marker: int, donors: list[np.ndarray], neighbours: int = 6,

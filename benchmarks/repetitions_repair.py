@@ -1,0 +1,108 @@
+"""Repairs that use repetitions: `mocapfill repair` (local) against `mocapfill repair --cycles SPEC`
+(local with its third predictor, every repetition predicted from the others) on sets of
+repetitions, damaged as a user meets it (`mocapfill mask`), scored against the ground truth (mm).
+
+    python benchmarks/repetitions_repair.py --set cuts [--seeds 1,2] [--units-fracs 1.0,0.2]
+        [--ratio 0.5] [--out docs/results/repetitions-repair]
+
+Sets:
+- `cuts`: the HDM05 cut clips of the 8 classes of the thesis-style experiment (classes.csv; the
+  8 with most clips, see docs), every file one repetition (`--cycles files`);
+- `treadmill`: the treadmill walk of gait/, cut at its left foot strikes
+  (`--cycles "events:Foot Strike:Left"`).
+Damage: `mask --ratio R --units-frac F --segment-seconds 2` (F = 1: every marker damaged).
+Prints per damage the RMSE over the removed coordinates (mean and std over the seeds) overall
+and per class, and the wall time; with --out writes summary.md there.
+"""
+import argparse
+import csv
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mocapfill import formats, report
+from mocapfill.damage import MaskOptions, read_truth
+from mocapfill.damage import run as mask_run
+from mocapfill.repair import RepairOptions
+from mocapfill.repair import run as repair_run
+
+DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+# the 8 classes with most clips; of the two with 10, rotateArmsBothBackward (a thesis class,
+# fig. 6.4) rather than jogLeftCircle (which travels in a circle)
+CUT_CLASSES = ("squat1Reps", "hopBothLegs1hops", "depositFloorR", "elbowToKnee1RepsLelbowStart",
+               "kickLFront1Reps", "grabHighR", "lieDownFloor", "rotateArmsBothBackward1Reps")
+
+
+def cut_clips():
+    with open(DATA / "hdm05-cuts" / "classes.csv", newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if r["class"] in CUT_CLASSES]
+    return [str(DATA / "hdm05-cuts" / r["path"]) for r in rows], [r["class"] for r in rows], "files"
+
+
+def treadmill():
+    return [str(DATA / "gait" / "treadmill_events.c3d")], ["walk"], "events:Foot Strike:Left"
+
+
+SETS = {"cuts": cut_clips, "treadmill": treadmill}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--set", choices=sorted(SETS), default="cuts")
+    ap.add_argument("--seeds", default="1,2")
+    ap.add_argument("--ratio", type=float, default=0.5)
+    ap.add_argument("--units-fracs", default="1.0,0.2")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    files, classes, spec = SETS[args.set]()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    lines = [f"Set `{args.set}`: {len(files)} files, `--cycles {spec}`; damage `mask --ratio {args.ratio} "
+             f"--units-frac F --segment-seconds 2`, seeds {seeds}. RMSE over the removed coordinates, mm, "
+             f"mean (std) over the seeds.", ""]
+    names = sorted(set(classes))
+    header = "| F | repair | RMSE | ratio to local | " + " | ".join(n[:12] for n in names) + " | seconds |"
+    lines += [header, "|" + "---|" * (5 + len(names))]
+    print("\n".join(lines), flush=True)
+    for frac in (float(f) for f in args.units_fracs.split(",")):
+        scores = {"local": [], "local --cycles": []}
+        per_class = {k: {n: [] for n in names} for k in scores}
+        seconds = {k: [] for k in scores}
+        for seed in seeds:
+            with tempfile.TemporaryDirectory() as tmp:
+                tmp = Path(tmp)
+                mask_run(files, tmp / "m", MaskOptions(ratio=args.ratio, units_frac=frac, segment_seconds=2.0,
+                                                       seed=seed))
+                masked = [str(tmp / "m" / Path(f).name) for f in files]
+                for key, options in (("local", RepairOptions(seed=seed, plots=False, jobs=2)),
+                                     ("local --cycles", RepairOptions(seed=seed, plots=False, cycles=spec))):
+                    started = time.perf_counter()
+                    repair_run(masked, tmp / key.replace(" ", ""), options)
+                    seconds[key].append(time.perf_counter() - started)
+                    errors = []
+                    for f, c in zip(files, classes):
+                        truth, removed = read_truth(tmp / "m" / (Path(f).stem + ".truth.h5"))
+                        out = formats.read(tmp / key.replace(" ", "") / Path(f).name).values
+                        errors.append((out - truth)[removed])
+                        per_class[key][c].append(errors[-1])
+                    flat = np.concatenate(errors)
+                    scores[key].append(float(np.sqrt(np.nanmean(flat ** 2))))
+        for key in scores:
+            r = np.array(scores[key])
+            ratio = r / np.array(scores["local"])
+            cls = " | ".join(f"{np.sqrt(np.nanmean(np.concatenate(per_class[key][n]) ** 2)):.1f}" for n in names)
+            row = (f"| {frac:g} | `{key}` | {r.mean():.1f} ({r.std():.1f}) | {ratio.mean():.2f} | {cls} | "
+                   f"{np.mean(seconds[key]):.0f} |")
+            lines.append(row)
+            print(row, flush=True)
+    if args.out:
+        lines += ["", "Per class: the RMSE over the removed coordinates of all seeds pooled. Seconds: wall time of "
+                      "the repair with --validate (the default), on the machine above."]
+        report.write_result(args.out, "Repairs that use repetitions", "repetitions_repair.py", sys.argv[1:],
+                            report.provenance(["local"]), lines)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,361 @@
+"""Repetitions: C3D events, cut tables, the cycle finder, cycle pieces and the body frame
+(cycles.py, bodyframe.py, sequences.build(spans=...), `--cycles` and `--frame`)."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import fixture, run_cli, shared
+from mocapfill import bodyframe, cycles, formats, sequences
+from mocapfill.errors import InputError, UsageError
+from mocapfill.recording import Recording
+
+
+def _recording(values, rate=120.0, events=None, path="trial.c3d"):
+    labels = [f"M{i}" for i in range(values.shape[1] // 3)]
+    return Recording(values, labels, rate, "mm", "markers", path=path, events=events)
+
+
+def _body(frames, rate, period, rng, still=0):
+    """A 10-marker 'body' whose limbs circle with `period` seconds, walking forward and turning;
+    the first `still` frames wander without repeating (a smoothed random walk)."""
+    t = np.arange(frames) / rate
+    base = rng.normal(size=(10, 3)) * [150, 150, 500] + [0, 0, 1000]
+    phase = 2 * np.pi * t / period
+    limbs = np.zeros((frames, 10, 3))
+    for m in range(4, 10):
+        limbs[:, m, 0] = 200 * np.cos(phase + m)
+        limbs[:, m, 2] = 150 * np.sin(2 * phase + m) * (m % 2)
+    if still:
+        walk = np.cumsum(rng.normal(0, 5, (still, 10, 3)), axis=0)
+        kernel = np.ones(25) / 25
+        walk = np.apply_along_axis(lambda x: np.convolve(x, kernel, mode="same"), 0, walk)
+        limbs[:still] = walk * 8
+    heading = 0.3 * t
+    pos = base + limbs
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    x, y = pos[..., 0] * c - pos[..., 1] * s, pos[..., 0] * s + pos[..., 1] * c
+    out = np.stack([x + 400 * t[:, None], y, pos[..., 2]], axis=2)
+    return out.reshape(frames, -1)
+
+
+# ---------------------------------------------------------------- events
+
+def test_events_of_the_treadmill_trial_give_ten_cycles_per_side():
+    r = formats.read(shared("gait/treadmill_events.c3d"))
+    assert {e[0] for e in r.events} == {"Foot Strike", "Foot Off"}
+    for side in ("Left", "Right"):
+        found = cycles.from_events(r, "Foot Strike", side)
+        assert len(found.spans) == 10
+        lengths = np.diff(np.array(found.spans), axis=1).ravel()
+        assert 105 <= lengths.min() and lengths.max() <= 120  # 1.05-1.20 s strides at 100 Hz
+        starts = [a for a, _ in found.spans]
+        strikes = sorted(e[2] for e in r.events if e[0] == "Foot Strike" and e[1] == side)
+        assert starts == strikes[:-1]
+    # checked against the parameters read directly: TIMES (minutes, seconds) from frame 1
+    import c3d
+    with open(shared("gait/treadmill_events.c3d"), "rb") as handle:
+        reader = c3d.Reader(handle)
+        times = reader.get("EVENT:TIMES").float_array.reshape(-1, 2)
+        labels = [x.strip() for x in reader.get("EVENT:LABELS").string_array]
+        first = int(reader.first_frame)
+    assert first == 45
+    seconds = [60 * m + s for (m, s), label in zip(times, labels) if label == "Foot Strike"]
+    assert sorted(e[2] for e in r.events if e[0] == "Foot Strike") == sorted(round(t * 100) + 1 - first for t in seconds)
+
+
+def test_events_walk_and_biomechzoo_trials():
+    walk = formats.read(shared("gait/walk.c3d"))
+    assert len(cycles.from_events(walk, "Foot Strike", "Left").spans) == 1
+    one = formats.read(shared("gait/biomechzoo-straight/HC002D06.c3d"))  # one strike per side
+    with pytest.raises(InputError, match="no cycle"):
+        cycles.from_events(one, "Foot Strike", "Left")
+    none = formats.read(shared("gait/biomechzoo-straight/HC031A06.c3d"))
+    with pytest.raises(InputError, match="has no events"):
+        cycles.from_events(none, "Foot Strike")
+
+
+def test_events_bad_label_and_events_outside_the_frames():
+    values = np.zeros((100, 3))
+    r = _recording(values, events=[("Foot Strike", "Left", 10), ("Foot Strike", "Left", 60)])
+    with pytest.raises(InputError, match="no event 'Heel'.*Foot Strike:Left"):
+        cycles.from_events(r, "Heel")
+    with pytest.raises(InputError, match="outside"):
+        cycles.from_events(_recording(values, events=[("Foot Strike", "", 10), ("Foot Strike", "", 130)]), "Foot Strike")
+    with pytest.raises(InputError, match="at least 4"):
+        cycles.from_events(_recording(values, events=[("Foot Strike", "", 10), ("Foot Strike", "", 12)]), "Foot Strike")
+    # no context given and both sides present: one side only (the two sides' cycles overlap in time)
+    both = _recording(values, events=[("S", "Left", 0), ("S", "Left", 50), ("S", "Right", 25), ("S", "Right", 75)])
+    assert cycles.from_events(both, "S").spans == [(0, 50)]
+
+
+# ---------------------------------------------------------------- cut tables
+
+def test_cut_table_frames_seconds_and_classes(tmp_path):
+    table = tmp_path / "cuts.csv"
+    table.write_text("path,start,stop,class\ntrial.c3d,0,40,a\ntrial.c3d,0.5s,1.0s,b\nother.c3d,3,9,\n")
+    parsed = cycles.read_table(str(table))
+    r = _recording(np.zeros((200, 3)), rate=100.0)
+    found = cycles.find(r, cycles.parse(f"table:{table}"), parsed)
+    assert found.spans == [(0, 40), (50, 100)] and found.classes == ["a", "b"]
+    with pytest.raises(InputError, match="other.c3d, not among"):
+        cycles.check_table_files(parsed, ["trial.c3d"])
+    cycles.check_table_files(parsed, ["x/trial.c3d", "other.c3d"])
+    short = _recording(np.zeros((30, 3)), rate=100.0)
+    with pytest.raises(InputError, match="outside the trial's 30 frames"):
+        cycles.find(short, cycles.parse(f"table:{table}"), parsed)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("path,begin,end\ntrial.c3d,0,4\n")
+    with pytest.raises(InputError, match="path,start,stop"):
+        cycles.read_table(str(bad))
+    bad.write_text("path,start,stop\ntrial.c3d,zero,4\n")
+    with pytest.raises(InputError, match="line 2"):
+        cycles.read_table(str(bad))
+    with pytest.raises(InputError, match="overlap"):
+        cycles._checked(r, [(0, 50), (40, 90)], [None, None], "table")
+
+
+def test_spec_parsing():
+    assert cycles.parse("events:Foot Strike:Left") == cycles.CycleSpec("events", "Foot Strike", "Left")
+    assert cycles.parse("auto").kind == "auto" and cycles.parse(None) is None
+    for bad in ("events:", "table:", "cycles", "events:a:b:c"):
+        with pytest.raises(UsageError):
+            cycles.parse(bad)
+
+
+# ---------------------------------------------------------------- the finder
+
+@pytest.mark.parametrize("period", [0.6, 1.1, 2.3])
+def test_finder_recovers_known_periods(period):
+    rng = np.random.default_rng(int(period * 10))
+    rate = 120.0
+    still = int(6 * rate)
+    values = _body(int(still + 14 * period * rate), rate, period, rng, still=still)
+    values += rng.normal(0, 2, values.shape)
+    values[rng.random(values.shape[0]) < 0.05, 12:15] = np.nan  # gaps do not stop the finder
+    found = cycles.find_repetitions(_recording(values, rate))
+    lengths = np.diff(np.array(found.spans), axis=1).ravel() / rate
+    assert len(found.spans) >= 11
+    assert np.all(np.abs(lengths - period) < 0.1 * period)
+    assert abs(np.median(lengths) - period) < 0.03 * period
+    assert min(a for a, _ in found.spans) >= still - period * rate  # none invented in the wander
+    # cuts at matching phase: the limbs are at the same place at every cut
+    cuts = np.array([a for a, _ in found.spans])
+    clean = _body(len(values), rate, period, np.random.default_rng(int(period * 10)), still=still)
+    phase = (cuts / rate / period) % 1.0
+    spread = np.angle(np.exp(2j * np.pi * phase) / np.exp(2j * np.pi * phase[0])) / (2 * np.pi)
+    assert np.abs(spread).max() < 0.06
+    assert clean.shape == values.shape
+
+
+def test_finder_reports_no_repetition_on_motion_without_any():
+    rng = np.random.default_rng(3)
+    values = _body(2400, 120.0, 1.0, rng, still=2400)
+    found = cycles.find_repetitions(_recording(values))
+    assert not found.found and found.note == "no repetitions found"
+
+
+def test_finder_refuses_a_ten_frame_trial():
+    with pytest.raises(InputError, match="too short to find repetitions"):
+        cycles.find_repetitions(_recording(np.ones((10, 6))))
+
+
+# ---------------------------------------------------------------- cycle pieces and body frame
+
+def test_cycle_pieces_are_exactly_inverse_and_leave_the_rest_out():
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(300, 6)), rng.normal(size=(250, 6))
+    spans = [[(10, 60), (60, 117), (150, 190)], [(0, 31)]]
+    seqs = sequences.build([a, b], spans=spans, length=60)  # every cycle upsampled: exactly inverse
+    assert seqs.Y.shape == (4, 60, 6)
+    back, _ = seqs.to_frames(seqs.Y)
+    for values, out, s in zip([a, b], back, spans):
+        inside = np.zeros(len(values), bool)
+        for lo, hi in s:
+            inside[lo:hi] = True
+        np.testing.assert_allclose(out[inside], values[inside], atol=1e-9)
+        assert np.isnan(out[~inside]).all()
+    # cycles longer than T: the inverse passes exactly through the frames kept
+    seqs = sequences.build([a], spans=[[(0, 100), (100, 190)]], length=45)
+    back, _ = seqs.to_frames(seqs.Y)
+    for lo, hi in [(0, 100), (100, 190)]:
+        kept = lo + sequences.Resampler(hi - lo, 45).kept
+        np.testing.assert_allclose(back[0][kept], a[kept], atol=1e-9)
+
+
+def test_body_frame_recovers_a_rigid_body_and_round_trips():
+    rng = np.random.default_rng(1)
+    frames, markers = 400, 12
+    shape = rng.normal(size=(markers, 3)) * [200, 200, 600]
+    theta = np.cumsum(rng.normal(0, 0.05, frames))
+    centre = np.cumsum(rng.normal(0, 10, (frames, 3)), axis=0)
+    c, s = np.cos(theta), np.sin(theta)
+    rot = np.zeros((frames, 3, 3))
+    rot[:, 0, 0], rot[:, 0, 1], rot[:, 1, 0], rot[:, 1, 1], rot[:, 2, 2] = c, -s, s, c, 1
+    truth = (np.einsum("fij,mj->fmi", rot, shape) + centre[:, None, :]).reshape(frames, -1)
+    seen = truth.copy()
+    gone = rng.random((frames, markers)) < 0.3
+    gone[100:130, :11] = True  # a second with one marker only: centre and heading interpolated
+    seen.reshape(frames, markers, 3)[gone] = np.nan
+    frame = bodyframe.estimate(seen)
+    assert frame.up == 2
+    body = frame.to_body(truth).reshape(frames, markers, 3)
+    usable = (~gone).sum(axis=1) >= 2
+    assert np.abs(body[usable] - body[usable].mean(axis=0)).max() < 1e-6  # a rigid body stands still
+    np.testing.assert_allclose(frame.to_lab(frame.to_body(seen)), seen, atol=1e-9)
+    var = rng.random(truth.shape)
+    lab = frame.variance_to_lab(var).reshape(frames, markers, 3)
+    v = var.reshape(frames, markers, 3)
+    np.testing.assert_allclose(lab.sum(axis=2), v.sum(axis=2))  # a rotation keeps the total variance
+    np.testing.assert_allclose(lab[..., 2], v[..., 2])
+
+
+def test_body_frame_fill_maps_back_to_the_lab():
+    from mocapfill import methods, pipeline
+    r = formats.read(fixture("hdm_mm_200.c3d"))
+    values = r.values.copy()
+    values[50:80, 3:6] = np.nan
+    lab = pipeline.complete([r], [values], methods.get("interp")(), np.random.default_rng(0), pipeline.Processing())
+    body = pipeline.complete([r], [values], methods.get("interp")(), np.random.default_rng(0),
+                             pipeline.Processing(frame="body"))
+    seen = ~np.isnan(values)
+    np.testing.assert_allclose(body.values[0][seen], values[seen], atol=1e-9)  # observed values kept exactly
+    assert not np.isnan(body.values[0]).any()
+    # interpolation in the body frame differs from the lab's (the body moves), but stays near it
+    diff = np.abs(body.values[0] - lab.values[0])[~seen]
+    assert 0 < diff.max() < 200
+
+
+# ---------------------------------------------------------------- the command line
+
+def test_repair_with_a_cut_table_fits_cycles_and_fills_the_rest(tmp_path):
+    src = fixture("hdm_mm_200.c3d")
+    table = tmp_path / "cuts.csv"
+    table.write_text("path,start,stop\n" + "".join(f"hdm_mm_200.c3d,{a},{a + 40}\n" for a in range(20, 180, 40)))
+    masked = tmp_path / "m"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.3", "--seed", "2").returncode == 0
+    damaged = masked / "hdm_mm_200.c3d"
+    out = tmp_path / "out"
+    done = run_cli("repair", damaged, "-o", out, "--method", "interp", "--cycles", f"table:{table}", "--no-plots")
+    assert done.returncode == 0, done.stderr
+    report = json.loads((out / "report.json").read_text())
+    assert report["cycles"] == f"table:{table}" and "4 cycles from table" in report["files"][0]["note"]
+    repaired = formats.read(out / "hdm_mm_200.c3d").values
+    assert not np.isnan(repaired).any()
+    truth = formats.read(src).values
+    gone = np.isnan(formats.read(damaged).values)
+    assert np.sqrt(np.mean((repaired - truth)[gone] ** 2)) < 60
+
+
+def test_cycles_bad_input_on_the_command_line(tmp_path):
+    src = fixture("hdm_mm_200.c3d")
+    gone = run_cli("repair", src, "-o", tmp_path / "o1", "--method", "interp", "--cycles", "events:Foot Strike")
+    assert gone.returncode == 2 and gone.stderr.count("\n") == 1 and "has no events" in gone.stderr
+    assert not (tmp_path / "o1").exists()
+    table = tmp_path / "cuts.csv"
+    table.write_text("path,start,stop\nelsewhere.c3d,0,40\n")
+    named = run_cli("repair", src, "-o", tmp_path / "o2", "--method", "interp", "--cycles", f"table:{table}")
+    assert named.returncode == 2 and "elsewhere.c3d, not among the files given" in named.stderr
+    pmm = run_cli("repair", src, "-o", tmp_path / "o3", "--method", "pmm", "--cycles", "auto")
+    assert pmm.returncode == 2 and "--cycles needs local" in pmm.stderr and not (tmp_path / "o3").exists()
+    # in a batch, the file without the events fails and the other is repaired
+    events = shared("gait/walk.c3d")
+    batch = run_cli("repair", events, src, "-o", tmp_path / "o4", "--method", "interp", "--per-file",
+                    "--cycles", "events:Foot Strike:Left", "--no-plots", "--no-validate")
+    assert batch.returncode == 1, batch.stderr
+    report = json.loads((tmp_path / "o4" / "report.json").read_text())
+    status = {f["input"]: (f["status"], f["error"]) for f in report["files"]}
+    assert status[str(events)][0] == "ok" and "has no events" in status[str(src)][1]
+
+
+# ---------------------------------------------------------------- predictions across repetitions
+
+def _repetitions(count, length, rng, markers=8):
+    """`count` repetitions of one movement: each a smooth loop, its own tempo (a warp of time),
+    place in the room and heading, plus noise."""
+    from mocapfill.methods import repetitions  # noqa: F401 (imported where used)
+    base = rng.normal(size=(markers, 3)) * [150, 150, 400] + [0, 0, 900]
+    amp = rng.normal(size=(markers, 3)) * 80
+    out = []
+    for k in range(count):
+        L = length + int(rng.integers(-length // 6, length // 6 + 1))
+        u = np.linspace(0, 1, L)
+        warp = u + 0.06 * np.sin(2 * np.pi * u) * rng.uniform(-1, 1)
+        phase = 2 * np.pi * warp
+        pos = base + amp * np.sin(phase)[:, None, None] + 0.5 * amp * np.cos(2 * phase)[:, None, None]
+        turn = rng.uniform(-np.pi, np.pi)
+        c, s = np.cos(turn), np.sin(turn)
+        x, y = pos[..., 0] * c - pos[..., 1] * s, pos[..., 0] * s + pos[..., 1] * c
+        xyz = np.stack([x, y, pos[..., 2]], axis=2) + rng.normal(0, 500, 3) * [1, 1, 0]
+        out.append(xyz.reshape(L, -1) + rng.normal(0, 1.0, (L, 3 * markers)))
+    return out
+
+
+def test_repetitions_predict_a_marker_missing_with_its_neighbours():
+    from mocapfill.methods import repetitions
+    rng = np.random.default_rng(5)
+    truth = _repetitions(12, 90, rng)
+    damaged = [t.copy() for t in truth]
+    damaged[0][20:60, :] = np.nan  # every marker of the first repetition gone for 40 frames
+    damaged[0][20:60, 3:6] = truth[0][20:60, 3:6]  # but one: no rigid frame, no PCA neighbourhood
+    spans = [[(0, len(t))] for t in truth]
+    pred, check = repetitions.predictions(damaged, spans, rates=[120.0] * 12)
+    gone = np.isnan(damaged[0])
+    error = np.sqrt(np.mean((pred[0] - truth[0])[gone] ** 2))
+    spread = np.std(truth[0][:, 6:], axis=0).mean()
+    assert error < 0.1 * spread, (error, spread)
+    # the cross-fitted checks differ from the in-sample predictions at observed frames and do
+    # not flatter: their error there is at least the predictions'
+    seen = ~np.isnan(damaged[1])
+    in_sample = np.sqrt(np.mean((pred[1] - truth[1])[seen] ** 2))
+    crossed = np.sqrt(np.mean((check[1] - truth[1])[seen] ** 2))
+    assert crossed >= in_sample * 0.98 and not np.allclose(check[1], pred[1])
+
+
+def test_time_warp_aligns_a_known_warp():
+    from mocapfill.methods.repetitions import _warp
+    T = 60
+    t = np.linspace(0, 1, T)
+    a = np.stack([np.sin(2 * np.pi * t), np.cos(2 * np.pi * t), np.sin(4 * np.pi * t)], axis=1)
+    warped_t = t + 0.08 * np.sin(2 * np.pi * t)  # the same movement at another tempo
+    b = np.stack([np.sin(2 * np.pi * warped_t), np.cos(2 * np.pi * warped_t), np.sin(4 * np.pi * warped_t)], axis=1)
+    Z = np.stack([a, b])
+    seen = np.ones(Z.shape, bool)
+    onto_a, cost = _warp(Z, seen, Z, seen, np.array([0]), np.array([1]))
+    plain = np.sqrt(np.mean((b - a) ** 2))
+    aligned = np.sqrt(np.mean((onto_a[0] - a) ** 2))
+    assert aligned < 0.25 * plain and cost[0] < plain ** 2
+
+
+def test_local_uses_the_other_repetitions_where_neighbours_are_missing():
+    from mocapfill.methods import repetitions
+    from mocapfill.methods.local import Local
+    rng = np.random.default_rng(8)
+    truth = _repetitions(10, 100, rng)
+    damaged = [t.copy() for t in truth]
+    for k, d in enumerate(damaged):  # each repetition loses every marker but two for a while
+        lo = 10 + 7 * k
+        d[lo:lo + 30, 6:] = np.nan
+    spans = [[(0, len(t))] for t in truth]
+    across = repetitions.predictions(damaged, spans, rates=[120.0] * 10)
+    method = Local()
+    alone = [method.fill_trial(d).values for d in damaged]
+    helped = [method.fill_trial(d, across=(a, c)).values for d, a, c in zip(damaged, *across)]
+    gone = np.concatenate([np.isnan(d) for d in damaged])
+    err = lambda fills: np.sqrt(np.mean((np.concatenate(fills) - np.concatenate(truth))[gone] ** 2))
+    assert err(helped) < 0.5 * err(alone), (err(helped), err(alone))
+
+
+def test_body_frames_of_trials_are_turned_to_face_one_way():
+    rng = np.random.default_rng(2)
+    shape = rng.normal(size=(9, 3)) * [300, 100, 600]
+    trials = []
+    for turn in (0.0, 1.0, -2.5):
+        c, s = np.cos(turn), np.sin(turn)
+        x, y = shape[:, 0] * c - shape[:, 1] * s, shape[:, 0] * s + shape[:, 1] * c
+        still = np.stack([x, y, shape[:, 2]], axis=1).reshape(-1)
+        trials.append(np.tile(still, (50, 1)) + rng.normal(0, 0.5, (50, 27)))
+    frames = bodyframe.aligned([bodyframe.estimate(t) for t in trials])
+    bodies = [f.to_body(t).reshape(50, 9, 3).mean(axis=0) for f, t in zip(frames, trials)]
+    for other in bodies[1:]:
+        assert np.abs(other - bodies[0]).max() < 3.0
