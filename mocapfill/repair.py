@@ -577,6 +577,8 @@ def fill_fingerprint(digests: list[str], options: RepairOptions) -> str:
             "processing": None if cls.single_trial else dataclasses.asdict(options.processing),
             "common_markers": options.common_markers, "per_file": options.per_file,
             "validate": options.validate, "inputs": digests}
+    if options.cycles:  # (only when given, so repairs without cycles keep their seeds)
+        what["cycles"] = options.cycles
     return _sha(what)
 
 

@@ -359,3 +359,30 @@ def test_body_frames_of_trials_are_turned_to_face_one_way():
     bodies = [f.to_body(t).reshape(50, 9, 3).mean(axis=0) for f, t in zip(frames, trials)]
     for other in bodies[1:]:
         assert np.abs(other - bodies[0]).max() < 3.0
+
+
+def test_benchmark_with_cycles_damages_each_cycle_and_reports_them(tmp_path):
+    src = fixture("hdm_mm_200.c3d")
+    table = tmp_path / "cuts.csv"
+    table.write_text("path,start,stop,class\n" + "".join(
+        f"hdm_mm_200.c3d,{a},{a + 45},{'a' if k % 2 else 'b'}\n" for k, a in enumerate(range(10, 190, 45))))
+    out = tmp_path / "bench"
+    done = run_cli("benchmark", src, "-o", out, "--methods", "interp", "--ratios", "0.5", "--repetitions", "1",
+                   "--cycles", f"table:{table}", "--stl")
+    assert done.returncode == 0, done.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["cycles"] == [{"file": str(src), "cycles": 4, "note": "4 cycles from table"}]
+    assert summary["options"]["length"] == 45 and summary["options"]["cycles"] == f"table:{table}"
+    assert set(summary["classes"]) and "a" in json.dumps(summary["classes"])
+    # each cycle is a recording of its own, so Algorithm 1 damages each one on its own
+    from mocapfill import benchmark
+    from mocapfill.damage import MaskOptions, damage
+    recordings, classes, _ = benchmark.cut_cycles([formats.read(src)], f"table:{table}", None)
+    assert [r.frames for r in recordings] == [45] * 4 and classes == ("b", "a", "b", "a")
+    for k, r in enumerate(recordings):
+        removed = damage(r, MaskOptions(ratio=0.5), np.random.default_rng(k))
+        per_marker = removed.reshape(45, -1, 3).any(axis=2).mean(axis=0)
+        assert np.all(np.abs(per_marker - 0.5) < 0.15)
+    bad = run_cli("benchmark", src, "-o", tmp_path / "b2", "--methods", "interp", "--ratios", "0.5",
+                  "--repetitions", "1", "--cycles", "events:Foot Strike")
+    assert bad.returncode == 2 and "has no events" in bad.stderr and not (tmp_path / "b2").exists()
