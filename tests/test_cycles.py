@@ -386,3 +386,28 @@ def test_benchmark_with_cycles_damages_each_cycle_and_reports_them(tmp_path):
     bad = run_cli("benchmark", src, "-o", tmp_path / "b2", "--methods", "interp", "--ratios", "0.5",
                   "--repetitions", "1", "--cycles", "events:Foot Strike")
     assert bad.returncode == 2 and "has no events" in bad.stderr and not (tmp_path / "b2").exists()
+
+
+def test_repair_of_clips_fills_from_the_other_clips(tmp_path):
+    """Six damaged copies of one clip, repaired with --cycles files: where one copy lost a marker
+    the others observe it, so the fills from the other repetitions must beat local's own."""
+    import shutil
+    from mocapfill.damage import MaskOptions
+    from mocapfill.damage import run as mask_run
+    src = fixture("hdm_mm_200.c3d")
+    names = [f"{k}.c3d" for k in "abcdef"]
+    for seed, name in enumerate(names):
+        shutil.copyfile(src, tmp_path / name)
+        mask_run([str(tmp_path / name)], tmp_path / f"m{seed}", MaskOptions(ratio=0.5, units_frac=1.0, seed=seed))
+    damaged = [tmp_path / f"m{seed}" / name for seed, name in enumerate(names)]
+    truth = formats.read(src).values
+    gone = [np.isnan(formats.read(d).values) for d in damaged]
+    errors = {}
+    for key, extra in (("local", []), ("clips", ["--cycles", "files"])):
+        out = tmp_path / key
+        done = run_cli("repair", *damaged, "-o", out, "--no-plots", "--no-validate", *extra)
+        assert done.returncode == 0, done.stderr
+        fills = [formats.read(out / d.name).values for d in damaged]
+        diff = np.concatenate([(f - truth)[g] for f, g in zip(fills, gone)])
+        errors[key] = float(np.sqrt(np.mean(diff ** 2)))
+    assert errors["clips"] < 0.7 * errors["local"], errors
