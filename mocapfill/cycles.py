@@ -241,7 +241,7 @@ def find_repetitions(recording: Recording) -> Cycles:
     spans.sort()
     if not spans:
         return Cycles([], [], note="no repetitions found")
-    native = [(_refine(a, stride, frames), _refine(b, stride, frames)) for a, b in spans]
+    native = [(min(frames, a * stride), min(frames, b * stride)) for a, b in spans]  # back to native frames
     native = [(a, b) for a, b in native if b - a >= MIN_CYCLE]
     lengths = [b - a for a, b in native]
     covered = sum(lengths) / frames
@@ -347,7 +347,3 @@ def _cut_stretch(z: np.ndarray, stretch: tuple[int, int], p: int) -> list[tuple[
     score = ((shaped - template) ** 2).sum(axis=2).mean(axis=1) / max(spread, 1e-12)
     kept = [s for s, ok in zip(spans, score < MATCH) if ok]
     return kept if len(kept) >= MIN_REPETITIONS else []
-
-
-def _refine(cut: int, stride: int, frames: int) -> int:
-    return int(min(frames, cut * stride))

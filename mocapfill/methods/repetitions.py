@@ -2,19 +2,21 @@
 
 The third predictor of `local` when a repair is given repetitions (`--cycles`): a marker missing
 in one repetition is predicted from what the other repetitions do at the same phase, even where
-its neighbours are missing too. Each cycle is resampled to a common length T (its phase), the
-K most similar other cycles are found (mean squared difference over the entries both observe,
-after removing each cycle's place in the room, so strides that travel through the room still
-match), and the cycle's every entry is predicted as their inverse-distance weighted mean, moved
-to the cycle's own mean position, then mapped back to its native frames.
+its neighbours are missing too.
+1. Every cycle is put in a frame constant over it (its mean body centre and heading, bodyframe.py,
+   the trials turned to face one way) and resampled to a common length T (its phase).
+2. Its K most similar other cycles (mean squared difference over the entries both observe) are
+   each time-warped onto it (dynamic time warping within a band) and averaged, weighted by the
+   inverse of their warped distance; the cycle's own mean offset per coordinate is added.
+3. The prediction is mapped back to the cycle's native frames and to the lab.
+A cycle never predicts itself, but its own observed values choose its neighbours, their warp and
+its offsets, so `predictions` also returns cross-fitted checks (two folds of alternating blocks)
+for `local` to score the predictor on pretend gaps honestly.
 
-A cycle is never used to predict itself: the predictions at a cycle's observed frames are
-out-of-sample, so `local` scores this predictor on pretend gaps like its others, without a
-second fit. (The weights do use the cycle's own observed values to choose its neighbours; that
-choice is global over the cycle, not per frame.) Why not the Multi-GPDS here: it needs a fit of
-minutes per set and another for honest scores; this nearest-repetition regression costs
-O(N^2 T D), is out-of-sample by construction, and is what its dictionary reduces to when the
-repetitions are alike (eq. 6.7: frame t of sequence n from the other sequences at t).
+Why not the Multi-GPDS here: a fit of the cut clips takes minutes and honest scores would need
+more fits; this nearest-repetition regression costs O(N K T^2 D) and is what the dictionary
+reduces to when the repetitions are alike (eq. 6.7: frame t of sequence n from the other
+sequences at t).
 """
 from __future__ import annotations
 
