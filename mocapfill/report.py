@@ -327,7 +327,7 @@ def provenance(method_names: list[str] | None = None) -> list[str]:
     except OSError:
         pass
     names = method_names if method_names is not None else methods.names()
-    versions = ", ".join(f"{n} {methods.get(n).version}" for n in names)
+    versions = ", ".join(f"{n} {methods.get(n).version}" for n in names) or "none (no method is fitted)"
     return [f"- mocapfill {__version__}, commit {commit}",
             f"- method versions: {versions}",
             f"- machine: {cpu}, {os.cpu_count()} cores; Python {platform.python_version()}",
