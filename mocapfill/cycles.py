@@ -118,9 +118,8 @@ def from_events(recording: Recording, label: str, context: str = "") -> Cycles:
                                                  f"the trial's {recording.frames} frames")
         spans += list(zip(frames[:-1], frames[1:]))
         classes += [f"{label}:{ctx}" if ctx else label] * (len(frames) - 1)
-    if not spans:
-        raise InputError(recording.path, f"has one {label!r} event{f' ({context})' if context else ''} per context: "
-                                         f"no cycle from one to the next")
+    if not spans:  # the label is there but once: no cycle, and the trial is fitted as if without cycles
+        return Cycles([], [], note=f"one {label!r} event{f' ({context})' if context else ''} only: no cycle")
     if not context and len({c for c in classes}) > 1:
         # both sides' cycles overlap in time; the joint fit needs them apart, so keep one context
         first = classes[0]

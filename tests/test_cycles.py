@@ -68,8 +68,8 @@ def test_events_walk_and_biomechzoo_trials():
     walk = formats.read(shared("gait/walk.c3d"))
     assert len(cycles.from_events(walk, "Foot Strike", "Left").spans) == 1
     one = formats.read(shared("gait/biomechzoo-straight/HC002D06.c3d"))  # one strike per side
-    with pytest.raises(InputError, match="no cycle"):
-        cycles.from_events(one, "Foot Strike", "Left")
+    single = cycles.from_events(one, "Foot Strike", "Left")  # the label once: no cycle, not an error
+    assert not single.found and single.note == "one 'Foot Strike' event (Left) only: no cycle"
     none = formats.read(shared("gait/biomechzoo-straight/HC031A06.c3d"))
     with pytest.raises(InputError, match="has no events"):
         cycles.from_events(none, "Foot Strike")
