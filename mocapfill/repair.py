@@ -481,8 +481,12 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         for p in [p for p in scans if scans[p].empty]:  # nothing observed: nothing to fill from
             _write_unchanged(p, targets[p], results[p], options.rate)
         readable = [p for p in scans if not scans[p].empty]
-        if options.per_file or (methods.get(options.method).single_trial and spec is None):
+        single = methods.get(options.method).single_trial
+        if options.per_file or (single and spec is None):
             groups = [[p] for p in readable]
+        elif single:  # local with --cycles: the repetitions of a marker set are used together
+            groups = marker_set_groups([p for p in readable if scans[p].key[0] == "markers"], scans) + \
+                     [[p] for p in readable if scans[p].key[0] != "markers"]
         elif options.common_markers:  # one joint fit on the markers every file has
             groups = [readable] if readable else []
         else:  # one joint fit per marker set: files with other markers are fitted on their own
