@@ -411,3 +411,21 @@ def test_repair_of_clips_fills_from_the_other_clips(tmp_path):
         diff = np.concatenate([(f - truth)[g] for f, g in zip(fills, gone)])
         errors[key] = float(np.sqrt(np.mean(diff ** 2)))
     assert errors["clips"] < 0.7 * errors["local"], errors
+
+
+def test_repetitions_of_another_movement_are_not_averaged_in():
+    from mocapfill.methods import repetitions
+    rng = np.random.default_rng(11)
+    same = _repetitions(6, 90, rng)
+    other = _repetitions(6, 90, np.random.default_rng(99))  # another movement of other markers' paths
+    values = [v.copy() for v in same + other]
+    values[0][30:50, 6:9] = np.nan
+    gone = np.isnan(values[0])
+
+    def error(subset):
+        pred, _ = repetitions.predictions(subset, [[(0, len(v))] for v in subset], rates=[120.0] * len(subset))
+        return np.sqrt(np.mean((pred[0] - same[0])[gone] ** 2))
+    mixed, alone, wrong = error(values), error(values[:6]), error([values[0]] + values[6:])
+    # the other movement's cycles are left out: mixed as good as the same movement alone (the set's
+    # common length and frames differ a little), and from the other movement alone no prediction
+    assert mixed < 1.2 * alone + 1.0 and np.isnan(wrong), (mixed, alone, wrong)

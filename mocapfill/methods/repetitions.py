@@ -25,6 +25,7 @@ import numpy as np
 from ..sequences import Resampler
 
 NEAREST = 8  # other cycles a cycle is predicted from
+SAME_MOVEMENT = 1.0  # ... among those closer than this fraction of the cycle's spread
 
 
 def predictions(values: list[np.ndarray], spans: list[list[tuple[int, int]]], length: int | None = None,
@@ -114,7 +115,14 @@ def _predict(Z: np.ndarray, nearest: int, own_frames: np.ndarray) -> np.ndarray:
     candidates = np.argsort(diff, axis=1, kind="stable")[:, :nearest]  # [N, K] by the plain distance
     pairs_n = np.repeat(np.arange(N), candidates.shape[1])
     pairs_m = candidates.ravel()
-    ok = np.isfinite(diff[pairs_n, pairs_m])
+    # only repetitions of the same movement: a candidate whose difference is not well below the
+    # cycle's own spread (twice its variance per entry: 0 = identical, 1 = unrelated, the
+    # finder's measure) is another movement (a take's bouts of different arm circles), and
+    # averaging it in misleads
+    count = np.maximum(own_seen.sum(axis=1), 1)  # [N, C]
+    centred = np.where(own_seen, filled0 - own0.sum(axis=1, keepdims=True) / count[:, None, :], 0.0)
+    spread = 2 * (centred ** 2).sum(axis=(1, 2)) / np.maximum(own_seen.sum(axis=(1, 2)), 1)
+    ok = np.isfinite(diff[pairs_n, pairs_m]) & (diff[pairs_n, pairs_m] <= SAME_MOVEMENT * spread[pairs_n])
     pairs_n, pairs_m = pairs_n[ok], pairs_m[ok]
     # each candidate warped onto the cycle's own time (repetitions differ in tempo within a cycle)
     warped, cost = _warp(own0, own_seen, filled0, seen, pairs_n, pairs_m)
