@@ -341,12 +341,13 @@ def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipelin
     cycle_processing = dataclasses.replace(processing, segment_seconds=None, overlap=0.0, fps=None)
     joint = pipeline.complete(recordings, values, method, np.random.default_rng(seed), cycle_processing,
                               meet_data=True, spans=spans)
-    rest = pipeline.complete(recordings, joint.values, methods.get(DEFAULT_METHOD)(), np.random.default_rng(seed),
-                             pipeline.Processing())
+    # each file on its own: the single-trial default sees a trial whole, at its native rate
+    rest = [pipeline.complete([r], [v], methods.get(DEFAULT_METHOD)(), np.random.default_rng(seed),
+                              pipeline.Processing()) for r, v in zip(recordings, joint.values)]
     sd = None
-    if joint.sd is not None and rest.sd is not None:
-        sd = [np.where(np.isnan(j), r_sd, j_sd) for j, j_sd, r_sd in zip(joint.values, joint.sd, rest.sd)]
-    return pipeline.Filled(rest.values, sd, joint.completion, joint.sequences, joint.body_frames)
+    if joint.sd is not None:
+        sd = [np.where(np.isnan(j), r.sd[0], j_sd) for j, j_sd, r in zip(joint.values, joint.sd, rest)]
+    return pipeline.Filled([r.values[0] for r in rest], sd, joint.completion, joint.sequences, joint.body_frames)
 
 
 def max_gap_frames(max_gap: tuple | None, recording: Recording) -> int | None:

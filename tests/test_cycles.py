@@ -429,3 +429,37 @@ def test_repetitions_of_another_movement_are_not_averaged_in():
     # the other movement's cycles are left out: mixed as good as the same movement alone (the set's
     # common length and frames differ a little), and from the other movement alone no prediction
     assert mixed < 1.2 * alone + 1.0 and np.isnan(wrong), (mixed, alone, wrong)
+
+
+def test_frames_outside_the_cycles_are_filled_per_file_at_their_own_length(tmp_path):
+    """A joint fit of two files' cycles; the frames outside them come from `local` on each file
+    whole (the two files have different lengths: nothing may resample one to the other's)."""
+    from mocapfill import repair
+    src = formats.read(fixture("hdm_mm_200.c3d"))
+    long_values = src.values.copy()
+    short_values = src.values[:150].copy()
+    long_values[5:15, 0:3] = np.nan    # outside the cycles
+    short_values[140:148, 3:6] = np.nan
+    recordings = [dataclasses_replace(src, long_values, "long.c3d"), dataclasses_replace(src, short_values, "short.c3d")]
+    spans = [[(20, 60), (60, 100)], [(30, 70), (70, 110)]]
+    filled = repair._fill_cycles(recordings, [r.values for r in recordings], __import__("mocapfill").methods.get("interp")(),
+                                 0, repair.REPAIR_PROCESSING, spans)
+    for r, values in zip(recordings, filled.values):
+        assert values.shape == r.values.shape and not np.isnan(values).any()
+        seen = ~np.isnan(r.values)
+        np.testing.assert_array_equal(values[seen], r.values[seen])
+    # outside the cycles: exactly local's fill of that file alone, given the cycles' fills
+    from mocapfill import methods, pipeline
+    inside = [np.zeros(r.frames, bool) for r in recordings]
+    for mask, s in zip(inside, spans):
+        for a, b in s:
+            mask[a:b] = True
+    for r, values, mask in zip(recordings, filled.values, inside):
+        given = np.where(mask[:, None], values, r.values)
+        alone = pipeline.complete([r], [given], methods.get("local")(), np.random.default_rng(0), pipeline.Processing())
+        np.testing.assert_allclose(values[~mask], alone.values[0][~mask], atol=1e-9)
+
+
+def dataclasses_replace(recording, values, path):
+    import dataclasses
+    return dataclasses.replace(recording, values=values, original=values.copy(), path=path)
