@@ -274,9 +274,8 @@ def run(paths: list[str], out_dir, options: BenchmarkOptions, progress=None):
     for r in options.ratios:
         if not 0 < r < 1:
             raise UsageError(f"--ratios: {r} is not in (0, 1)")
-    if options.cycles:
-        cycles.parse(options.cycles)
-    table_classes = bool(options.cycles and options.cycles.startswith("table:"))  # the table may give them
+    spec = cycles.parse(options.cycles)
+    table_classes = spec is not None and spec.kind == "table"  # the cut table may give them
     if (options.stl or options.classify) and not options.classes and not table_classes:
         raise UsageError("--stl and --classify need classes: give --classes MANIFEST.csv or --class-pattern REGEX")
     if options.classes and len(set(options.classes)) < 2 and options.classify:

@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import dataclasses
 
+import warnings
+
 import numpy as np
 
-from .errors import UsageError
-
-AXES = "XYZ"
 ITERATIONS = 4
 FLOOR = 0.1  # weight floor: a tenth of the median residual variance, so no single marker rules
 
@@ -70,25 +69,15 @@ class BodyFrame:
 
 def up_axis(values: np.ndarray) -> int:
     """The vertical axis: the one along which the body is tallest (the mean over frames of the
-    spread of the observed markers). A standing or moving person is taller than wide; give --up
-    for recordings of people lying down."""
+    spread of the observed markers). A standing or moving person is taller than wide; a trial of
+    someone lying down throughout would be read with the wrong axis up."""
     xyz = values.reshape(len(values), -1, 3)
-    with np.errstate(all="ignore"):
-        import warnings
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            spread = np.nanmean(np.nanmax(xyz, axis=1) - np.nanmin(xyz, axis=1), axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # frames or axes with nothing observed
+        spread = np.nanmean(np.nanmax(xyz, axis=1) - np.nanmin(xyz, axis=1), axis=0)
     if not np.isfinite(spread).any():
         return 2
     return int(np.nanargmax(spread))
-
-
-def parse_up(text: str | None) -> int | None:
-    if text is None or text == "auto":
-        return None
-    if text.upper() not in AXES or len(text) != 1:
-        raise UsageError(f"--up {text!r}: give X, Y, Z or auto")
-    return AXES.index(text.upper())
 
 
 def estimate(values: np.ndarray, up: int | None = None, smooth: int = 0) -> BodyFrame:
@@ -108,22 +97,22 @@ def estimate(values: np.ndarray, up: int | None = None, smooth: int = 0) -> Body
     # start: each marker's offset from the centroid in the best-observed frame
     ref = int(np.argmax(counts))
     weight = np.ones(xyz.shape[1])
-    centre = _weighted_centre(x, seen, weight, np.zeros_like(xyz[0]), np.zeros(frames), a, b)
+    centre = _weighted_centre(x, seen, weight, np.zeros_like(xyz[0]), np.zeros(frames), up)
     place = np.where(seen[ref][:, None], x[ref] - centre[ref], 0.0)
-    known = seen[ref].copy()
+    known = seen[ref].copy()  # markers with a place so far
     heading = np.zeros(frames)
+    n = seen.sum(axis=0)  # frames each marker is observed in
+    observed = np.where(seen[..., None], xyz, np.nan).reshape(values.shape)
     for _ in range(ITERATIONS):
         w = np.where(known, weight, 0.0)
         heading = _heading(x - centre[:, None, :], seen, w, place, a, b)
         heading = _fill_frames(heading, usable)
-        centre = _weighted_centre(x, seen, w, place, heading, a, b)
+        centre = _weighted_centre(x, seen, w, place, heading, up)
         centre = np.stack([_fill_frames(centre[:, k], usable) for k in range(3)], axis=1)
-        body = BodyFrame(centre, heading, up).to_body(np.where(seen[..., None], xyz, np.nan).reshape(values.shape))
-        body = body.reshape(frames, -1, 3)
-        n = seen.sum(axis=0)
+        body = np.where(seen[..., None], BodyFrame(centre, heading, up).to_body(observed).reshape(frames, -1, 3), 0.0)
         known = n > 0
-        place = np.where(known[:, None], np.where(seen[..., None], body, 0.0).sum(axis=0) / np.maximum(n, 1)[:, None], 0.0)
-        resid = np.where(seen, ((np.where(seen[..., None], body, 0.0) - place) ** 2).sum(axis=2), 0.0)
+        place = np.where(known[:, None], body.sum(axis=0) / np.maximum(n, 1)[:, None], 0.0)
+        resid = np.where(seen, ((body - place) ** 2).sum(axis=2), 0.0)
         variance = resid.sum(axis=0) / np.maximum(n, 1)
         floor = FLOOR * float(np.median(variance[known])) if known.any() else 1.0
         weight = 1.0 / (variance + max(floor, 1e-12))
@@ -165,9 +154,9 @@ def _moving_average(series: np.ndarray, width: int) -> np.ndarray:
     return (c[hi] - c[lo]) / (hi - lo)
 
 
-def _weighted_centre(x, seen, weight, place, heading, a, b):
+def _weighted_centre(x, seen, weight, place, heading, up):
     """c[f] = sum_m w (x[f,m] - R(theta[f]) o[m]) / sum_m w over the markers observed at f."""
-    rotated = BodyFrame(np.zeros((len(x), 3)), heading, (a + 2) % 3)._rotate(
+    rotated = BodyFrame(np.zeros((len(x), 3)), heading, up)._rotate(
         np.broadcast_to(place, x.shape).copy(), 1.0)
     w = np.where(seen, weight, 0.0)
     total = w.sum(axis=1)

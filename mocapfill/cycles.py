@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from pathlib import Path
 
 import numpy as np
 
-from . import bodyframe
+from . import bodyframe, formats
 from .errors import InputError, UsageError
 from .recording import Recording
+from .sequences import Resampler
 
 MIN_CYCLE = 4          # frames: a shorter cycle cannot be resampled meaningfully
 FINDER_RATE = 30.0     # Hz: the finder works on the motion subsampled to about this rate
@@ -43,11 +43,6 @@ class CycleSpec:
     context: str = ""
     table: str = ""
 
-    def __str__(self):
-        if self.kind == "events":
-            return f"events:{self.label}" + (f":{self.context}" if self.context else "")
-        return f"table:{self.table}" if self.kind == "table" else self.kind
-
 
 @dataclasses.dataclass
 class Cycles:
@@ -55,7 +50,6 @@ class Cycles:
     spans: list[tuple[int, int]]
     classes: list[str | None]
     note: str = ""
-    period: float | None = None  # auto: the median cycle length in frames
 
     @property
     def found(self) -> bool:
@@ -77,7 +71,7 @@ def parse(text: str | None) -> CycleSpec | None:
         if not path:
             raise UsageError("--cycles table: give table:FILE.csv")
         return CycleSpec("table", table=path)
-    raise UsageError(f"--cycles {text!r}: give auto, events:LABEL[:CONTEXT] or table:FILE.csv")
+    raise UsageError(f"--cycles {text!r}: give auto, files, events:LABEL[:CONTEXT] or table:FILE.csv")
 
 
 def find(recording: Recording, spec: CycleSpec, table: dict | None = None) -> Cycles:
@@ -89,7 +83,6 @@ def find(recording: Recording, spec: CycleSpec, table: dict | None = None) -> Cy
             raise InputError(recording.path, f"is {recording.frames} frames long; a repetition needs at least {MIN_CYCLE}")
         return Cycles([(0, recording.frames)], [None], note="the whole file is one repetition")
     if spec.kind == "table":
-        from . import formats
         rows = (table or {}).get(formats.lookup_key(recording.path, table or {}))
         if not rows:
             raise InputError(recording.path, f"the cut table {spec.table} has no row for this file")
@@ -134,7 +127,6 @@ def read_table(path: str) -> dict:
     """`path,start,stop[,class]` rows -> {key: [(start, stop, class), ...]} with keys for the path
     as written, resolved against the table's folder, and by file name. Start and stop stay as
     written (frames, or seconds with an `s`) until the recording's rate is known."""
-    from . import formats
     rows = formats.read_manifest(path, ("path", "start", "stop"), "cut table")
     table: dict = {"__file__": path, "__names__": []}
     for line, row in enumerate(rows, start=2):
@@ -162,8 +154,7 @@ def _time(text: str):
 
 def check_table_files(table: dict, paths: list[str]) -> None:
     """A table row naming a file that is not among the inputs is an error."""
-    from . import formats
-    given = {k for p in paths for k in (p, str(Path(p).resolve()), Path(p).name)}
+    given = {k for p in paths for k in formats.input_keys(p)}
     missing = [n for n in dict.fromkeys(table["__names__"])
                if not any(k in given for k in formats.path_keys(table["__file__"], n))]
     if missing:
@@ -244,7 +235,7 @@ def find_repetitions(recording: Recording) -> Cycles:
     native = [(a, b) for a, b in native if b - a >= MIN_CYCLE]
     lengths = [b - a for a, b in native]
     covered = sum(lengths) / frames
-    return Cycles(native, [None] * len(native), period=float(np.median(lengths)),
+    return Cycles(native, [None] * len(native),
                   note=f"{len(native)} repetitions found (median {np.median(lengths) / rate:.2f} s, "
                        f"{100 * covered:.0f} % of the frames)")
 
@@ -335,11 +326,10 @@ def _cut_stretch(z: np.ndarray, stretch: tuple[int, int], p: int) -> list[tuple[
             break
         cuts.insert(0, cut)
     # a repetition lasts about one period (human tempo varies, but not by a third within a stretch)
-    spans = [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if 0.75 * p <= b - a <= 1.33 * p and b - a >= 2]
+    spans = [(a, b) for a, b in zip(cuts[:-1], cuts[1:]) if 0.75 * p <= b - a <= 1.33 * p]
     if len(spans) < MIN_REPETITIONS:
         return []
     # keep the cycles that match the stretch's median cycle
-    from .sequences import Resampler
     shaped = np.stack([Resampler(b - a, p).forward(z[a:b]) for a, b in spans])
     template = np.median(shaped, axis=0)
     spread = 2 * ((template - template.mean(axis=0)) ** 2).sum(axis=1).mean()

@@ -106,27 +106,25 @@ def unobserved_markers(recording: Recording, values: np.ndarray | None = None) -
 def build_sequences(recordings: list[Recording], values: list[np.ndarray], processing: Processing,
                     spans: list[list[tuple[int, int]]] | None = None) -> sequences.SequenceSet:
     """`spans`, when given, are each recording's cycles (cycles.py): the pieces, instead of
-    fixed-time segments; frames outside them are not in the set."""
+    fixed-time segments (each resampled to --length, else the median cycle length); frames
+    outside them are not in the set."""
+    if spans is not None:
+        length = processing.length or max(2, int(np.median([b - a for s in spans for a, b in s])))
+        return sequences.build(values, length=length, spans=spans)
     segment_frames, overlap, factors = [], [], []
     for r in recordings:
-        if processing.needs_rate() and spans is None:
+        if processing.needs_rate():
             rate = require_rate(r, "--segment-seconds and --fps are in seconds")
-        if spans is not None:
-            segment_frames.append(None)
-            overlap.append(0)
-        elif processing.segment_seconds is not None:
+        if processing.segment_seconds is not None:
             seg = max(2, int(round(processing.segment_seconds * rate)))
             segment_frames.append(seg)
             overlap.append(min(seg - 1, int(round(processing.overlap * seg))))
         else:
             segment_frames.append(None)
             overlap.append(0)
-        factors.append(processing.fps / rate if processing.fps and spans is None else 1.0)
-    length = processing.length
-    if spans is not None and length is None:  # cycles: every one resampled to the median length
-        length = max(2, int(np.median([b - a for s in spans for a, b in s])))
-    return sequences.build(values, length=length, segment_frames=segment_frames,
-                           overlap=overlap, fps_factor=factors, spans=spans)
+        factors.append(processing.fps / rate if processing.fps else 1.0)
+    return sequences.build(values, length=processing.length, segment_frames=segment_frames,
+                           overlap=overlap, fps_factor=factors)
 
 
 @dataclasses.dataclass

@@ -50,15 +50,18 @@ def read_manifest(path, required: tuple, what: str) -> list[dict]:
 def path_keys(manifest, name: str) -> list[str]:
     """The keys a manifest's path is matched by: as written, resolved against the manifest's
     folder, and the bare file name."""
-    from pathlib import Path as _Path
-    base = _Path(manifest).resolve().parent
-    return [name, str((base / name).resolve()), _Path(name).name]
+    base = Path(manifest).resolve().parent
+    return [name, str((base / name).resolve()), Path(name).name]
+
+
+def input_keys(path: str) -> list[str]:
+    """The keys an input path is looked up by in such a manifest: as given, resolved, bare name."""
+    return [path, str(Path(path).resolve()), Path(path).name]
 
 
 def lookup_key(path: str, table: dict) -> str | None:
     """The key of `table` (built with path_keys) that names the input `path`, if any."""
-    from pathlib import Path as _Path
-    return next((k for k in (path, str(_Path(path).resolve()), _Path(path).name) if k in table), None)
+    return next((k for k in input_keys(path) if k in table), None)
 
 
 def check_readable(path) -> Path:

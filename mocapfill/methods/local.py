@@ -368,7 +368,8 @@ def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.nd
 
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-               template: bool = False, shape: bool = False, across: np.ndarray | None = None) -> LocalFill:
+               template: bool = False, shape: bool = False,
+               across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
     `across` (optional) is a pair of [frames, 3M] predictions of every coordinate from other
     repetitions of the movement (methods/repetitions.py; NaN where there is none): the
@@ -386,7 +387,7 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     return _fill_whole(X, *args, across=across)
 
 
-def _by_neighbourhood(X: np.ndarray, *args, across: np.ndarray | None = None) -> LocalFill:
+def _by_neighbourhood(X: np.ndarray, *args, across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """local_fill of a trial with many markers, neighbourhood by neighbourhood (see WHOLE_TRIAL)."""
     from scipy.spatial import cKDTree
     F, C = X.shape
@@ -431,7 +432,8 @@ def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[
 
 def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                 pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-                template: bool = False, shape: bool = False, across: np.ndarray | None = None) -> LocalFill:
+                template: bool = False, shape: bool = False,
+                across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
@@ -702,8 +704,7 @@ class Local(Method):
                                 f"neighbours observed throughout them and no PCA neighbourhood")
         return Completion(mean=mean, variance=var, info=info)
 
-
-    def fill_trial(self, X: np.ndarray, across: np.ndarray | None = None) -> LocalFill:
+    def fill_trial(self, X: np.ndarray, across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
         """local_fill of one marker trial (data units) with this method's settings; `across`:
         predictions from other repetitions (see local_fill)."""
         return local_fill(X, self.neighbours, self.power, self.reach, self.pca, self.weighting,

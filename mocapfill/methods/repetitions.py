@@ -20,8 +20,11 @@ sequences at t).
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
+from .. import bodyframe
 from ..sequences import Resampler
 
 NEAREST = 8  # other cycles a cycle is predicted from
@@ -52,9 +55,10 @@ def predictions(values: list[np.ndarray], spans: list[list[tuple[int, int]]], le
     T = length or max(2, int(np.median([b - a for _, a, b in pieces])))
     Z = np.stack([Resampler(b - a, T).forward(values[r][a:b]) for r, a, b in pieces])  # [N, T, C]
     fold = (np.arange(T) * FOLDS // T) % 2 == 0
-    full = _predict(Z, nearest, np.ones(T, bool))
-    fold_a = _predict(Z, nearest, ~fold)  # the fold-A frames predicted without them
-    fold_b = _predict(Z, nearest, fold)
+    placed = _placed(Z)
+    full = _predict(placed, nearest, np.ones(T, bool))
+    fold_a = _predict(placed, nearest, ~fold)  # the fold-A frames predicted without them
+    fold_b = _predict(placed, nearest, fold)
     checks = [o.copy() for o in out]
     for n, (r, a, b) in enumerate(pieces):
         resampler = Resampler(b - a, T)
@@ -73,7 +77,6 @@ def _cycle_frames(values, spans):
     centre and heading over the cycle, the trials' frames turned to face one way. Constant, so a
     cycle's shape over time is kept (strides that travel, a body that sways) and frames where
     the cycle observes little still get its frame (a per-frame estimate there is a guess)."""
-    from .. import bodyframe
     out = []
     for frame, s in zip(bodyframe.aligned([bodyframe.estimate(v) for v in values]), spans):
         centre, heading = frame.centre.copy(), frame.heading.copy()
@@ -94,15 +97,22 @@ def _native(resampler: Resampler, z: np.ndarray) -> np.ndarray:
     return back
 
 
-def _predict(Z: np.ndarray, nearest: int, own_frames: np.ndarray) -> np.ndarray:
-    """[N, T, C] prediction of every cycle from its `nearest` most similar others, each warped
-    onto the cycle's time; the cycle's own values are used (to choose, warp and offset) only at
-    `own_frames` [T]."""
+def _placed(Z: np.ndarray):
+    """The cycles [N, T, C] about their own places (_mean_position) with 0 where missing, what is
+    observed, and the places: the same for every fold, so computed once."""
     N, T, C = Z.shape
     seen = ~np.isnan(Z)
     place = _mean_position(Z)  # [N, 3] each cycle's place (markers' XYZ)
     shifted = Z - np.tile(place, C // 3)[:, None, :] if C % 3 == 0 else Z
-    filled0 = np.where(seen, shifted, 0.0)
+    return np.where(seen, shifted, 0.0), seen, place
+
+
+def _predict(placed, nearest: int, own_frames: np.ndarray) -> np.ndarray:
+    """[N, T, C] prediction of every cycle from its `nearest` most similar others, each warped
+    onto the cycle's time; the cycle's own values are used (to choose, warp and offset) only at
+    `own_frames` [T]. `placed`: what _placed returns."""
+    filled0, seen, place = placed
+    N, T, C = filled0.shape
     own_seen = seen & own_frames[None, :, None]
     own0 = np.where(own_seen, filled0, 0.0)
     # mean squared difference over the entries both cycles observe
@@ -126,7 +136,7 @@ def _predict(Z: np.ndarray, nearest: int, own_frames: np.ndarray) -> np.ndarray:
     pairs_n, pairs_m = pairs_n[ok], pairs_m[ok]
     # each candidate warped onto the cycle's own time (repetitions differ in tempo within a cycle)
     warped, cost = _warp(own0, own_seen, filled0, seen, pairs_n, pairs_m)
-    out = np.full(Z.shape, np.nan)
+    out = np.full(filled0.shape, np.nan)
     for n in range(N):
         mine = np.flatnonzero(pairs_n == n)
         if not mine.size:
@@ -221,7 +231,6 @@ def _mean_position(Z: np.ndarray) -> np.ndarray:
     N, T, C = Z.shape
     if C % 3:
         return np.zeros((N, 3))
-    import warnings
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # markers a cycle never observes
         per_marker = np.nanmean(Z.reshape(N, T, C // 3, 3), axis=1)  # [N, M, 3]
