@@ -12,7 +12,10 @@ Every repair is `mocapfill repair` as a user runs it (a subprocess, defaults, pl
 2. **Shape.** Marker pairs whose distance stays within 3 mm of its median while both are observed
    (99 % of those frames; segments, clusters, the pelvis) are rigid pairs; in the frames where one
    of them is filled, the error of their distance from that median, by the length of the gap.
-   Goal on 03_rolling: median at most 20 mm in gaps of 200+ frames.
+   Goal on 03_rolling: median at most 20 mm in gaps of 200+ frames. Per pair of that bin, the
+   share of the gap's frames in which the markers seen prove the distance cannot be kept (the
+   triangle inequality with another such pair fails by 20 mm). On the masked shared trials, the
+   same error for the pairs rigid in the ground truth.
 3. **Calibration.** On the shared complete trials damaged the realistic way (`mocapfill mask
    --ratio 0.5 --units-frac 0.2 --segment-seconds S --seed K`), the share of true values within
    +-2 sd of the fill, and the RMSE, per gap-length bin (goal: 90-98 % in every bin).
@@ -28,7 +31,8 @@ import numpy as np
 
 from mocapfill import formats
 from mocapfill.damage import read_truth
-from mocapfill.scoring import GAP_BINS, bin_of, gap_lengths, rigid_pair_errors, seam_ratios
+from mocapfill.scoring import (GAP_BINS, bin_of, gap_lengths, impossible_share, rigid_pair_errors, seam_ratios,
+                               truth_rigid_pair_errors)
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT.parent / "shared" / "data"
@@ -99,17 +103,45 @@ def main():
             if e.size:
                 say(f"| {label} | {np.median(e):.1f} | {np.quantile(e, 0.9):.1f} | {e.size} |")
         say()
+        say("The pairs of the 200+ bin, and whether the markers seen during the gap let their distance be kept: "
+            "'impossible' is the share of the gap's frames in which the observed distance between the pair's "
+            "partner and another marker k (rigid with the missing one by the same test) breaks the triangle "
+            "inequality by more than 20 mm, so no position keeps both distances.")
+        say()
+        say("| missing marker | partner | distance (mm) | pair-frames | median error (mm) | impossible with k | share |")
+        say("|---|---|---:|---:|---:|---|---:|")
+        names = formats.read(real).names
+        by_pair = rigid_pair_errors(original, filled, by_pair=True)
+        rigid = {(i, j): d for i, j, d in by_pair} | {(j, i): d for i, j, d in by_pair}
+        seen = ~np.isnan(original.reshape(len(original), -1, 3)).any(axis=2)
+        for (i, j, d), bins in by_pair.items():
+            if "200+" not in bins:
+                continue
+            x, y = (i, j) if (~seen[:, i]).sum() >= (~seen[:, j]).sum() else (j, i)
+            worst, k_worst = 0.0, None
+            for (a, k), d_k in rigid.items():
+                if a != x or k == y:
+                    continue
+                share = impossible_share(original, x, y, d, k, d_k, np.flatnonzero(~seen[:, x] & seen[:, y]))
+                if share is not None and share > worst:
+                    worst, k_worst = share, k
+            say(f"| {names[x]} | {names[y]} | {d:.0f} | {bins['200+'].size} | {np.median(bins['200+']):.1f} | "
+                f"{names[k_worst] if k_worst is not None else '-'} | {100 * worst:.0f} % |")
+        say()
         say(f"## Shared trials damaged the realistic way (ratio 0.5, units-frac 0.2), `{what}`")
         say()
-        say("| trial | segment (s) | seeds | RMSE (mm) | worst seam | " +
+        say("Rigid pairs here are those of the ground truth (within 3 mm of their distance in 99 % of all frames); "
+            "their distance error is over the frames where one of them was removed, in gaps of 200+ frames.")
+        say()
+        say("| trial | segment (s) | seeds | RMSE (mm) | worst seam | rigid pairs, 200+: median (p90) mm | " +
             " | ".join(f"within 2 sd, {label}" for label in labels) + " |")
-        say("|---|---:|---:|---:|---:|" + "---:|" * len(labels))
+        say("|---|---:|---:|---:|---:|---:|" + "---:|" * len(labels))
         pooled = {label: [] for label in labels}
         rmse_bins = {label: [] for label in labels}
         for trial in TRIALS:
             for segment in args.segments.split(","):
                 inside = {label: [] for label in labels}
-                sq, worst = [], 0.0
+                sq, worst, shape = [], 0.0, []
                 for seed in args.seeds.split(","):
                     masked = tmp / f"m-{trial}-{segment}-{seed}"
                     r = subprocess.run([*CLI, "mask", str(DATA / trial), "-o", str(masked), "--ratio", "0.5",
@@ -127,6 +159,7 @@ def main():
                         z = np.abs(filled - truth) / sd
                     z = np.where(np.isnan(z) & (filled == truth), 0.0, z)
                     sq.append(((filled - truth)[removed]) ** 2)
+                    shape += truth_rigid_pair_errors(truth, removed, filled)["200+"]
                     for label, mask in bin_of(lengths):
                         inside[label] += (z[mask] <= 2).tolist()
                         rmse_bins[label] += (((filled - truth)[mask]) ** 2).tolist()
@@ -134,8 +167,9 @@ def main():
                     pooled[label] += inside[label]
                 cover = " | ".join(f"{100 * np.mean(inside[label]):.0f} % of {len(inside[label])}" if inside[label]
                                    else "-" for label in labels)
+                kept = f"{np.median(shape):.1f} ({np.quantile(shape, 0.9):.1f})" if shape else "-"
                 say(f"| {trial} | {segment} | {args.seeds} | {np.sqrt(np.mean(np.concatenate(sq))):.1f} | "
-                    f"{worst:.2f} | {cover} |")
+                    f"{worst:.2f} | {kept} | {cover} |")
         say()
         say("Pooled over trials, segment lengths and seeds:")
         say()

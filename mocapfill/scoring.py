@@ -73,28 +73,82 @@ def seam_ratios(original: np.ndarray, filled: np.ndarray) -> np.ndarray:
     return np.array(ratios)
 
 
-def rigid_pair_errors(original: np.ndarray, filled: np.ndarray, tolerance: float = 3.0) -> dict[str, list[float]]:
-    """Distance errors of rigid pairs where one marker is filled, per gap-length bin."""
+def rigid_pairs_seen(original: np.ndarray, tolerance: float = 3.0, min_frames: int = 50) -> list[tuple[int, int, float]]:
+    """Marker pairs whose distance stays within `tolerance` of its median in 99 % of the frames
+    where both are seen (at least `min_frames`): (i, j, that median)."""
+    F = len(original)
+    P = original.reshape(F, -1, 3)
+    seen = ~np.isnan(P).any(axis=2)
+    pairs = []
+    for i in range(P.shape[1]):
+        for j in range(i + 1, P.shape[1]):
+            both = seen[:, i] & seen[:, j]
+            if both.sum() < min_frames:
+                continue
+            d = np.linalg.norm(P[both, i] - P[both, j], axis=1)
+            ref = float(np.median(d))
+            if np.quantile(np.abs(d - ref), 0.99) <= tolerance:
+                pairs.append((i, j, ref))
+    return pairs
+
+
+def rigid_pair_errors(original: np.ndarray, filled: np.ndarray, tolerance: float = 3.0,
+                      by_pair: bool = False) -> dict:
+    """Distance errors of rigid pairs (rigid_pairs_seen) where one marker is filled, per
+    gap-length bin; with `by_pair`, per (i, j, distance) and bin instead."""
     F = len(original)
     P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
     seen = ~np.isnan(P).any(axis=2)
     M = P.shape[1]
     lengths = gap_lengths(~seen, [np.array([m]) for m in range(M)])
     errors = {label: [] for label, _, _ in GAP_BINS}
+    pairs = {}
+    for i, j, ref in rigid_pairs_seen(original, tolerance):
+        one = (~seen[:, i] | ~seen[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
+        if not one.any():
+            continue
+        err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - ref)
+        length = np.maximum(lengths[one, i], lengths[one, j])
+        for label, mask in bin_of(length):
+            errors[label] += err[mask].tolist()
+            if by_pair and mask.any():
+                pairs.setdefault((i, j, ref), {})[label] = err[mask]
+    return pairs if by_pair else errors
+
+
+def impossible_share(original: np.ndarray, i: int, j: int, d_ij: float, k: int, d_ik: float,
+                     frames: np.ndarray, slack: float = 20.0) -> float | None:
+    """Where marker i is missing but j and k are seen (`frames`), the share of frames in which no
+    position of i keeps both |i-j| = d_ij and |i-k| = d_ik within slack / 2: the triangle
+    inequality fails, |d_ij - d_ik| > |j-k| + slack or d_ij + d_ik < |j-k| - slack. None when j
+    and k are never seen there together."""
+    F = len(original)
+    P = original.reshape(F, -1, 3)
+    d = np.linalg.norm(P[frames, j] - P[frames, k], axis=1)
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return None
+    return float(np.mean((abs(d_ij - d_ik) > d + slack) | (d_ij + d_ik < d - slack)))
+
+
+def truth_rigid_pair_errors(truth: np.ndarray, removed: np.ndarray, filled: np.ndarray,
+                            tolerance: float = 3.0) -> dict[str, list[float]]:
+    """Distance errors of the pairs that are rigid in the ground truth (within `tolerance` of their
+    median in 99 % of all frames) where one of them was removed, per gap-length bin (of the longer
+    gap of the two). The honest shape score of a repair: rigidity known, not guessed."""
+    F = len(truth)
+    T, Q = truth.reshape(F, -1, 3), filled.reshape(F, -1, 3)
+    M = T.shape[1]
+    missing = removed.reshape(F, M, 3).any(axis=2)
+    lengths = gap_lengths(missing, [np.array([m]) for m in range(M)])
+    errors = {label: [] for label, _, _ in GAP_BINS}
     for i in range(M):
-        for j in range(i + 1, M):
-            both = seen[:, i] & seen[:, j]
-            if both.sum() < 50:
-                continue
-            d = np.linalg.norm(P[both, i] - P[both, j], axis=1)
-            ref = np.median(d)
-            if np.quantile(np.abs(d - ref), 0.99) > tolerance:
-                continue
-            one = (~seen[:, i] | ~seen[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
-            if not one.any():
-                continue
-            err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - ref)
-            length = np.maximum(lengths[one, i], lengths[one, j])
-            for label, mask in bin_of(length):
+        d = np.linalg.norm(T[:, i:i + 1] - T[:, i + 1:], axis=2)  # [F, M-i-1]
+        med = np.median(d, axis=0)
+        rigid = (np.quantile(np.abs(d - med), 0.99, axis=0) <= tolerance) & (med > 0)
+        for j in np.flatnonzero(rigid) + i + 1:
+            one = (missing[:, i] | missing[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
+            err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - med[j - i - 1])
+            for label, mask in bin_of(np.maximum(lengths[one, i], lengths[one, j])):
                 errors[label] += err[mask].tolist()
     return errors

@@ -239,3 +239,72 @@ def test_no_fill_lands_where_no_marker_could_reach():
     error = np.linalg.norm((result.values - truth).reshape(P.shape), axis=2)[~seen]
     assert np.nanmax(error) < 600.0  # mm; 44 952 before the check, 300 with it
     assert np.sqrt(np.nanmean(error ** 2)) < 150.0  # 78 with it
+
+
+def two_segment_trial(frames=900, still=250, seed=0):
+    """A thigh (6 markers), a shank (4 markers) hinged at a knee, and a pelvis marker on a third
+    body. For the first `still` frames the subject stays in place (a 17-degree sway of each
+    joint); then the whole leg rolls and travels while the knee flexes and the pelvis marker swings
+    on its own."""
+    rng = np.random.default_rng(seed)
+    sway = 0.3 * np.sin(np.arange(frames) / 15.0) * (np.arange(frames) < still)
+    thigh = np.array([[0, 0, 0], [60, 20, -150], [-40, 30, -300], [30, -50, -380.0], [-60, -30, -100],
+                      [50, 60, -250]])
+    shank = np.array([[20, 40, -500], [-30, -20, -620], [40, 10, -750], [0, 60, -780.0]])
+    pelvis = np.array([[0, 120, 150.0]])
+    knee, hip = np.array([0, 0, -420.0]), np.array([0, 40, 60.0])
+    t = np.clip(np.arange(frames) - still, 0, None) / 120.0
+    roll = Rotation.from_rotvec(np.c_[1.5 * np.sin(0.7 * t) + sway, 0.3 * t, 0 * t]).as_matrix()
+    flex = Rotation.from_rotvec(np.c_[1.2 * (1 - np.cos(t)) + sway, 0 * t, 0 * t]).as_matrix()
+    swing = Rotation.from_rotvec(np.c_[1.6 * np.sin(1.3 * t) - sway, 0 * t, 0 * t]).as_matrix()
+    travel = np.c_[300 * t, 0 * t, 800 + 0 * t]
+    th = np.einsum("tij,mj->tmi", roll, thigh)
+    sh = np.einsum("tij,tjk,mk->tmi", roll, flex, shank - knee) + np.einsum("tij,j->ti", roll, knee)[:, None]
+    pv = np.einsum("tij,tjk,mk->tmi", roll, swing, pelvis - hip) + np.einsum("tij,j->ti", roll, hip)[:, None]
+    P = np.concatenate([th, sh, pv], axis=1) + travel[:, None] + rng.normal(0, 0.3, (frames, 11, 3))
+    return P.reshape(frames, 33)
+
+
+def test_a_marker_seen_only_while_still_is_carried_by_its_own_segment():
+    """03_rolling's knee marker, with ground truth: marker 0 (thigh) is seen only in the first
+    frames, and its partners have staggered gaps, so no three are seen throughout its gap. Every
+    marker looks rigid with it there; the template predictor's groups must include the thigh (the
+    only partners that keep their distances through the roll) and carry it there."""
+    truth = two_segment_trial()
+    X = truth.copy()
+    X[250:, 0:3] = np.nan
+    for k, m in enumerate(range(1, 11)):  # staggered 120-frame gaps of every partner, two at a time
+        a = 260 + 60 * k
+        X[a:a + 120, 3 * m:3 * m + 3] = np.nan
+    P, seen = X.reshape(len(X), 11, 3), ~np.isnan(X.reshape(len(X), 11, 3)).any(axis=2)
+    spread = L.distance_spread(P)
+    groups = L.rigid_groups(P, seen, spread, 0, 250, len(X), np.arange(250))
+    assert any(set(g) <= {1, 2, 3, 4, 5} for g in groups)  # the thigh
+    # the template predictor alone carries marker 0 on the thigh to within the noise
+    floor = 1e-3 * np.median(spread[np.isfinite(spread)])
+    fill, _, _ = L._template(P, seen, spread, floor, 0, 250, len(X), 3 * len(X), 2.0)
+    assert np.sqrt(np.mean((fill - truth[250:, 0:3]) ** 2)) < 1.0
+    error = {}
+    for template in (False, True):
+        filled = L.local_fill(X, template=template).values
+        error[template] = np.sqrt(np.mean((filled[250:, 0:3] - truth[250:, 0:3]) ** 2))
+    # weighed against the rigid frame of the partners' own fills, it lowers the error by more than half
+    assert error[True] < 10.0 and error[True] < 0.4 * error[False], error
+    # the thigh's shape is kept: marker 0's distance to marker 2, where 2 is seen, stays that of
+    # the first frames
+    filled = L.local_fill(X).values.reshape(len(X), 11, 3)
+    seen2 = np.flatnonzero(seen[250:, 2]) + 250
+    d = np.linalg.norm(filled[seen2, 0] - filled[seen2, 2], axis=1)
+    error = np.abs(d - np.linalg.norm(truth[0, 0:3] - truth[0, 6:9]))
+    assert np.median(error) < 5.0 and error.max() < 15.0  # of a 305-mm distance
+
+
+def test_wander_error_is_the_residuals_distance_from_the_held_end():
+    r = np.full((20, 3), np.nan)
+    r[:8] = 1.0
+    assert L.wander_error(r, 8, 20) == 0.0  # a constant residual: a held correction is exact
+    r[:4] = 3.0  # half the observed frames 2 away in each coordinate from r[7]
+    assert np.isclose(L.wander_error(r, 8, 20), 0.5 * 4.0)
+    r[15:] = 0.0  # frames after the gap: measured from r[15], the nearer end there
+    assert np.isclose(L.wander_error(r, 8, 15), (4 * 4.0 + 0 * 9) / 13)
+    assert L.wander_error(np.full((5, 3), np.nan), 1, 3) is None

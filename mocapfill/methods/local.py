@@ -10,6 +10,10 @@ Predictors per gap (marker i missing on frames s..e-1):
   rigid body fill that also follows the slow drift of a skin marker against its neighbours.
 - **pca**: PredictMissingMarkers' weighted PCA of the neighbourhood (practitioners.pmm_predictions)
   plus the residual observed - predicted interpolated across the gap.
+- **template** (`template=True`, the default): where no three neighbours are seen throughout the
+  gap, i is carried on a group of its nearest markers that keep their distances to one another
+  through the gap as they had them where i is seen (rigid_groups), moved with whichever of them
+  are seen at each frame. On 03_rolling it keeps a knee marker, lost for an 11-s roll, on its leg.
 - **factors** (`factors=K`, off by default): a factor analysis of the frames about their moving
   centroid (methods/factor_frames.py), predicting i from whatever its frames observe, plus the
   same residual correction.
@@ -19,7 +23,10 @@ exact residual at the boundary frames), so there is no step into or out of a fil
 predictor's error is measured on pretend gaps of the same length in i's observed frames next to
 the real one, with out-of-sample predictions there (the PCA and factor models are trained on
 those very frames, so in-sample they flatter themselves: two folds of alternating frame blocks),
-pooled over i's gaps; the fill is the inverse-error weighted mean of the predictors that apply,
+pooled over i's gaps (a long gap, where some predictor has no pretend gap, weighs them all by how
+far their residuals wander over the observed window instead; one longer than every frame i is seen
+in nearby drops the regressions, pca and factors, for the rigid frames, which do not extrapolate);
+the fill is the inverse-error weighted mean of the predictors that apply,
 and its standard deviation is that error, shaped as a Brownian bridge (0 at the observed ends).
 Gaps without three observed neighbours are filled in later passes, earlier fills serving as
 neighbours; the line across the gap is the last resort.
@@ -27,6 +34,7 @@ neighbours; the line across the gap is the last resort.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 
@@ -167,6 +175,23 @@ def pretend_error(r: np.ndarray, s: int, e: int, reach: int) -> float | None:
     return float(np.mean(errors)) if errors else None
 
 
+def wander_error(r: np.ndarray, s: int, e: int) -> float | None:
+    """Mean squared distance of r's observed values in the window from the value the bridge holds
+    at the gap's nearer end: how wrong a predictor corrected by a constant would be over the
+    observed frames. Scores a predictor where no pretend gap fits (a long gap)."""
+    ok = np.flatnonzero(np.isfinite(r).all(axis=1))
+    ends = [k for k in (s - 1, e) if 0 <= k < len(r) and np.isfinite(r[k]).all()]
+    if ok.size < 2 or not ends:
+        return None
+    nearest = np.array(ends)[np.argmin(np.abs(ok[:, None] - np.array(ends)[None]), axis=1)]
+    return float(((r[ok] - r[nearest]) ** 2).mean())
+
+
+def scores(r: np.ndarray, s: int, e: int, reach: int) -> tuple[float | None, float | None]:
+    """(pretend_error, wander_error) of a predictor whose residual or coordinates are r."""
+    return pretend_error(r, s, e, reach), wander_error(r, s, e)
+
+
 def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
     """Marker i's coordinates in the moving frame of its most rigid neighbours around the gap:
     (fill [L, 3], those coordinates over the window [frames, 3] for scoring, the window's first
@@ -203,40 +228,134 @@ WHOLE_TRIAL = 96
 CORE, NEAREST, HALO = 16, 4, 32
 
 
-def _template(P, seen, spread, floor, i, s, e, reach, power, partners: int = 8):
-    """Marker i carried through a gap on whichever of its most rigid partners are seen at each
-    frame (at least three): its position beside them at the seen frame nearest the gap where the
-    most of them are seen, moved with them (weighted Kabsch per frame). For long gaps, where no
-    neighbour set is seen throughout, this keeps the body's shape where the PCA and the line do
-    not. Returns (fill [L, 3], the residual observed - placed over the window, window start)."""
-    F, M = seen.shape
-    candidates = np.flatnonzero(np.isfinite(spread[i]) & (np.arange(M) != i))
-    if candidates.size < 3:
-        return None
-    chosen = candidates[np.argsort(spread[i, candidates], kind="stable")[:partners]]
-    counts = np.where(seen[:, i], seen[:, chosen].sum(axis=1), 0)
+# a long gap's carrying partners must keep their distances to one another through the gap, where
+# they are seen, within GROUP_TOLERANCE of those distances where the marker itself is seen (90 %
+# of the frames): on 03_rolling the markers nearest in rigidity to a knee marker seen only while
+# the subject lay still include a pelvis marker and a foot marker, which the observed roll shows
+# are not on one body with the thigh
+GROUP_TOLERANCE = 0.10
+GROUP_CANDIDATES, GROUP_SIZE = 12, 6
+GROUP_TIE = 1.5
+FILLED_WEIGHT = 0.25  # a partner's earlier fill against its observed position, in the template's frames
+
+
+def rigid_groups(P, seen, spread, i, s, e, reference, candidates: int = GROUP_CANDIDATES,
+                 tolerance: float = GROUP_TOLERANCE, size: int = GROUP_SIZE) -> list[np.ndarray]:
+    """Groups of partners that could carry marker i through its gap s..e-1: among the `candidates`
+    markers nearest i in the `reference` frames (where i is seen), groups of at least three that
+    stay rigid with one another in the gap as they were in the reference frames: every two
+    members' distance in the gap within `tolerance` of its reference median in 90 % of the frames
+    they are both seen (at least 10, or half the gap). Each group grows greedily from one candidate,
+    the candidates taken most rigid with i first (smallest distance spread)."""
+    M = seen.shape[1]
+    pool = np.flatnonzero(np.isfinite(spread[i]) & (np.arange(M) != i) & seen[s:e].any(axis=0)
+                          & seen[reference].any(axis=0))
+    if pool.size < 3:
+        return []
+    # the nearest candidates: a body segment is local (while the subject keeps still every marker
+    # looks rigid with i: a pelvis marker with a foot marker on 03_rolling)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # pairs never seen together: NaN, not used
+        near = np.nanmedian(np.linalg.norm(P[reference][:, pool] - P[reference, i][:, None], axis=2), axis=0)
+    pool = pool[np.argsort(near, kind="stable")[:candidates]]
+    pool = pool[np.argsort(spread[i, pool], kind="stable")]
+    in_gap, at_ref = P[s:e][:, pool], P[reference][:, pool]
+    consistent = np.zeros((pool.size, pool.size), dtype=bool)
+    need = min(10, max(1, (e - s) // 2))
+    for a in range(pool.size):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            ref = np.nanmedian(np.linalg.norm(at_ref[:, a:a + 1] - at_ref, axis=2), axis=0)
+            dev = np.abs(np.linalg.norm(in_gap[:, a:a + 1] - in_gap, axis=2) - ref) / ref
+        enough = np.isfinite(dev).sum(axis=0) >= need
+        q = np.full(pool.size, np.inf)
+        q[enough] = np.nanquantile(dev[:, enough], 0.9, axis=0)
+        consistent[a] = q <= tolerance
+    consistent &= consistent.T
+    groups = []
+    for seed in range(pool.size):
+        group = [seed]
+        for k in range(pool.size):
+            if k != seed and len(group) < size and consistent[k, group].all():
+                group.append(k)
+        if len(group) >= 3 and not any(set(group) == set(g) for g in groups):
+            groups.append(group)
+    return [pool[g] for g in groups]
+
+
+def _carried(P, seen, spread, floor, power, i, chosen, a, b, s, e, filled=None):
+    """Marker i placed over frames a..b-1 on the partners `chosen`: its position beside them at the
+    frame where i and the most of them are seen (nearest its gap s..e-1), moved with them (weighted
+    Kabsch per frame, on at least three). Where fewer than three are seen, the members' fills of an
+    earlier pass count too (`filled` [frames, M, 3], weighed FILLED_WEIGHT: taken at every frame
+    they made a synthetic leg 4 times worse); frames still short of three get the line between
+    placed frames. Returns the positions [b-a, 3], or None."""
+    counts = np.where(seen[a:b, i], seen[a:b][:, chosen].sum(axis=1), 0)
     if counts.max() < 3:
         return None
-    refs = np.flatnonzero(counts == counts.max())
+    refs = np.flatnonzero(counts == counts.max()) + a
     t0 = refs[np.argmin(np.minimum(np.abs(refs - s), np.abs(refs - (e - 1))))]
     chosen = chosen[seen[t0, chosen]]
-    a, b = max(0, s - reach), min(F, e + reach)
-    visible = seen[a:b][:, chosen]
-    ok = visible.sum(axis=1) >= 3
-    if not ok[s - a:e - a].any():
+    clouds = P[a:b][:, chosen]
+    trust = seen[a:b][:, chosen].astype(float)
+    if filled is not None:  # only at frames where fewer than three members are seen
+        short = (trust > 0).sum(axis=1) < 3
+        known = ~np.isnan(filled[a:b][:, chosen]).any(axis=2) & (trust == 0) & short[:, None]
+        clouds = np.where(known[..., None], filled[a:b][:, chosen], clouds)
+        trust = np.where(known, FILLED_WEIGHT, trust)
+    ok = (trust > 0).sum(axis=1) >= 3
+    if not ok.any():
         return None
-    weights = visible[ok] / np.maximum(spread[i, chosen], floor)[None] ** power
-    R, c, c0 = kabsch_per_frame(P[t0, chosen], P[a:b][ok][:, chosen], weights)
+    weights = trust[ok] / np.maximum(spread[i, chosen], floor)[None] ** power
+    R, c, c0 = kabsch_per_frame(P[t0, chosen], clouds[ok], weights)
     placed = np.full((b - a, 3), np.nan)
     placed[ok] = np.einsum("tij,tj->ti", R, P[t0, i][None] - c0) + c
     rows = np.flatnonzero(ok)
-    for k in range(3):  # frames with fewer than three partners seen: the line between placed frames
+    for k in range(3):
         placed[:, k] = np.interp(np.arange(b - a), rows, placed[rows, k])
-    residual = P[a:b, i] - placed  # NaN in the gap and wherever i is not seen
+    return placed
+
+
+def _seen_throughout(seen, spread, i, s, e) -> bool:
+    """Whether three markers with a known spread to i are seen throughout i's gap s..e-1 and its
+    boundary frames (the rigid predictor's condition)."""
+    usable = seen[max(s - 1, 0):min(e, len(seen) - 1) + 1].all(axis=0) & np.isfinite(spread[i])
+    usable[i] = False
+    return int(usable.sum()) >= 3
+
+
+def _template(P, seen, spread, floor, i, s, e, reach, power, filled=None):
+    """Marker i carried through a long gap, where no neighbour set is seen throughout it, on the
+    rigid group (rigid_groups) that predicts it best where it is seen around the gap (median
+    distance between i and its placed position), the nearest of those within GROUP_TIE of the
+    best (on a still stretch every group predicts it as well as the noise allows). Returns (fill [L, 3], the residual observed - placed over the
+    window, window start), or None."""
+    F = len(P)
+    a, b = max(0, s - reach), min(F, e + reach)
+    reference = np.flatnonzero(seen[a:b, i]) + a
+    if reference.size == 0:
+        return None
+    tried = []  # (error where i is seen, mean distance of the group from i, placed positions)
+    for chosen in rigid_groups(P, seen, spread, i, s, e, reference):
+        placed = _carried(P, seen, spread, floor, power, i, chosen, a, b, s, e, filled)
+        if placed is None or not np.isfinite(placed[s - a:e - a]).all():
+            continue
+        error = float(np.median(np.linalg.norm(P[reference, i] - placed[reference - a], axis=1)))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            distance = float(np.nanmean(np.linalg.norm(P[reference][:, chosen] - P[reference, i][:, None], axis=2)))
+        tried.append((error, distance, placed))
+    if not tried:
+        return None
+    # errors within GROUP_TIE of the best are a tie (on a still stretch they are all noise): the
+    # nearest group then wins
+    least = min(t[0] for t in tried)
+    best = min((t for t in tried if t[0] <= GROUP_TIE * least + 1e-12), key=lambda t: t[1])[2]
+    residual = P[a:b, i] - best  # NaN in the gap and wherever i is not seen
     correction = _bridge_fill(residual, s - a, e - a)  # meets the data at both ends of the gap
     if correction is None:
         return None
-    return placed[s - a:e - a] + correction, residual, a
+    return best[s - a:e - a] + correction, residual, a
 
 
 def rigid_pairs(P: np.ndarray, seen: np.ndarray, markers: np.ndarray, relative_tolerance: float = 0.01,
@@ -368,7 +487,7 @@ def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.nd
 
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-               template: bool = False, shape: bool = False,
+               template: bool = True, shape: bool = False,
                across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
     `across` (optional) is a pair of [frames, 3M] predictions of every coordinate from other
@@ -432,7 +551,7 @@ def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[
 
 def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                 pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-                template: bool = False, shape: bool = False,
+                template: bool = True, shape: bool = False,
                 across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
@@ -469,13 +588,13 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
             checks.append(factor_frames.LeaveOut.of(factor_frames.fit(hidden, factors), Xc))
         frame_model = (full, checks, folds, origin)
     args = (neighbours, power, reach_factor, pca, weighting, frame_model)
-    result = _local_pass(X, *args, line=False, template=template, across=across)
+    result = _local_pass(X, *args, line=False, template=template, across=across, original=X)
     stalled = not (np.isnan(X) & ~np.isnan(result.values)).any()
     for k in range(passes):
         # the line goes in on the last pass, or as soon as a pass fills nothing new (the same
         # input gives the same pass again; version 2 stopped there and left those gaps empty)
         last = k == passes - 1 or stalled or not np.isnan(result.values).any()
-        more = _local_pass(result.values, *args, line=last, template=template, across=across)
+        more = _local_pass(result.values, *args, line=last, template=template, across=across, original=X)
         newly = np.isnan(result.values) & ~np.isnan(more.values)
         result.sd = np.where(newly, more.sd, result.sd)
         stalled = not newly.any()
@@ -502,9 +621,10 @@ def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
 
 
 def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model, line, template=False,
-                across=None) -> LocalFill:
+                across=None, original=None) -> LocalFill:
     """One pass of local_fill: the gaps of X with neighbours observed throughout (and, with
-    `line`, the line across every other gap)."""
+    `line`, the line across every other gap). `original`: the trial as given (X holds the fills of
+    earlier passes), on whose observed values alone the template predictor carries a marker."""
     X = np.asarray(X, dtype=np.float64)
     F, C = X.shape
     M = C // 3
@@ -522,19 +642,18 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
     top_speed = SPEED_MARGIN * max_speed(P, seen)
     # out-of-sample PCA predictions for the pretend gaps
     pca_check = _pca_predictions(X, ~seen, folds=_folds(F)) if pca else None
-    found = []  # per gap: (marker, start, stop, {predictor: (fill, pretend-gap MSE or None)})
+    O = P if original is None else np.asarray(original, dtype=np.float64).reshape(F, M, 3)
+    observed = ~np.isnan(O).any(axis=2)
+    spread_observed = distance_spread(O) if template and original is not None and (observed != seen).any() else spread
+    outgrown = set()  # gaps longer than the frames their marker is seen in within reach
+    found = []  # per gap: (marker, start, stop, {predictor: (fill, pretend-gap MSE or None, wander MSE or None)})
     for i, s, e in gaps:
         reach = int(reach_factor * (e - s)) + 2
         options = {}
         rigid = _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power)
         if rigid is not None:
             fill, local, a = rigid
-            options["rigid"] = (fill, pretend_error(local, s - a, e - a, reach))
-        elif template:  # no neighbour set seen throughout the gap: partners seen frame by frame
-            carried = _template(P, seen, spread, floor, i, s, e, reach, power)
-            if carried is not None:
-                fill, residual, a = carried
-                options["template"] = (fill, pretend_error(residual, s - a, e - a, reach))
+            options["rigid"] = (fill, *scores(local, s - a, e - a, reach))
         if pca_pred is not None:
             pred = pca_pred[:, 3 * i:3 * i + 3]
             a, b = max(0, s - reach), min(F, e + reach)
@@ -543,7 +662,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
                 correction = _bridge_fill(r, s - a, e - a)
                 if correction is not None:
                     check = P[a:b, i] - pca_check[a:b, 3 * i:3 * i + 3]
-                    options["pca"] = (pred[s:e] + correction, pretend_error(check, s - a, e - a, reach))
+                    options["pca"] = (pred[s:e] + correction, *scores(check, s - a, e - a, reach))
         if frame_model is not None:  # the frames' factor model, from whatever its frames observe
             leave_out, checks, folds, origin = frame_model
             a, b = max(0, s - reach), min(F, e + reach)
@@ -554,7 +673,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
             if correction is not None and np.isfinite(pred[s - a:e - a]).all():
                 check = np.where(folds[a:b, None], checks[0].predict(cols, a, b), checks[1].predict(cols, a, b))
                 options["factors"] = (pred[s - a:e - a] + correction + origin[s:e, cols],
-                                      pretend_error(data - check, s - a, e - a, reach))
+                                      *scores(data - check, s - a, e - a, reach))
         # the other repetitions at the same phase, scored cross-fitted: a third predictor where
         # another applies, and alone only on the last pass, before the line (alone from the
         # first pass it took gaps that later passes fill better from earlier fills: HDM05
@@ -567,7 +686,16 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
                 correction = _bridge_fill(P[a:b, i] - pred, s - a, e - a)
                 if correction is not None:
                     check = P[a:b, i] - across[1][a:b, 3 * i:3 * i + 3]
-                    options["repetitions"] = (pred[s - a:e - a] + correction, pretend_error(check, s - a, e - a, reach))
+                    options["repetitions"] = (pred[s - a:e - a] + correction, *scores(check, s - a, e - a, reach))
+        # no neighbour set seen throughout the gap: its rigid group, whose members are seen frame
+        # by frame, carries the marker; beside another predictor, or alone on the last pass (alone
+        # from the first pass it took gaps that the rigid frame fills far better a pass later,
+        # once the neighbours' own gaps are filled)
+        if template and (options or line) and not _seen_throughout(observed, spread_observed, i, s, e):
+            carried = _template(O, observed, spread_observed, floor, i, s, e, reach, power, filled=P)
+            if carried is not None:
+                fill, residual, a = carried
+                options["template"] = (fill, *scores(residual, s - a, e - a, reach))
         # a predictor whose fill no marker of this trial could reach from the gap's ends in time is
         # dropped (a PCA regression on a few frames can put a marker metres away)
         options = {name: o for name, o in options.items() if reachable(o[0], P[:, i], s, e, top_speed)}
@@ -575,15 +703,17 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         # the positions themselves). Weighing it against the others by pretend-gap errors made
         # the fills worse on the shared trials, so it is a fallback only.
         if line and not options and seen[:, i].any():
-            options["line"] = (_bridge_fill(P[:, i], s, e), pretend_error(P[:, i], s, e, reach))
+            options["line"] = (_bridge_fill(P[:, i], s, e), *scores(P[:, i], s, e, reach))
         if options:
             found.append((i, s, e, options))
+            if e - s > observed[max(0, s - reach):min(F, e + reach), i].sum():
+                outgrown.add((i, s, e))
     # one gap's pretend gaps are few and noisy: a predictor's score for a gap is its mean pretend
     # error over every gap of that marker (relative to the gap's own length, errors grow with it)
     # (pooling by gap length, or over gaps of similar length only, did no better on the shared trials)
     pooled: dict[tuple[int, str], list[float]] = {}
     for i, s, e, options in found:
-        for name, (_, mse) in options.items():
+        for name, (_, mse, _) in options.items():
             if mse is not None:
                 pooled.setdefault((i, name), []).append(mse)
     errors = []
@@ -592,6 +722,17 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         own = [options[n][1] for n in names]
         pool = [float(np.mean(pooled[(i, n)])) if (i, n) in pooled else None for n in names]
         score = pool if weighting == "marker" and all(m is not None for m in pool) else own
+        wander = [options[n][2] for n in names]
+        if any(m is None for m in score) and any(m is not None for m in wander):
+            # some predictor has no pretend gap (a long gap): all are judged alike, by how far
+            # their residuals wander over the observed window (a predictor scored worst by
+            # default got half the weight beside a PCA off by 200 mm on 03_rolling)
+            score = wander
+            if (i, s, e) in outgrown and ("rigid" in names or "template" in names):
+                # a gap longer than all the frames the marker is seen in nearby: a regression on
+                # the neighbours (pca, factors) extrapolates, the rigid frames do not (masked
+                # shared trials with a marker lost for its last 70-90 %: 102 mm with them, 68 without)
+                score = [m if n in ("rigid", "template") else np.inf for m, n in zip(score, names)]
         known = [m for m in score if m is not None]
         if known:  # a predictor that could not be scored gets the worst score of the others
             score = np.maximum([m if m is not None else max(known) for m in score], 1e-12)
@@ -658,16 +799,18 @@ class Local(Method):
     summary = ("Each gap from its surroundings: rigid-neighbour frame and weighted PCA, corrected to meet "
                "the data at both ends, weighted by their errors on nearby pretend gaps")
     reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
-    version = 4  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing;
+    version = 5  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing;
     # 4: no seam (ease_seams), the sd of a weighted fill with its predictors' errors correlated and
-    # scaled with gap length where no pretend gap fits; opt-in template and shape
+    # scaled with gap length where no pretend gap fits; opt-in template and shape; 5: the template
+    # (a rigid group checked through the gap) on by default, predictors of long gaps weighed by
+    # their wander, no regression where a gap outgrows the frames its marker is seen in
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
     memory_factor = 16  # values, sd, two passes' copies; neighbourhoods and distance bands are bounded
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
-                 weighting: str = "marker", factors: int = 0, template: bool = False, shape: bool = False):
+                 weighting: str = "marker", factors: int = 0, template: bool = True, shape: bool = False):
         self.neighbours = positive("neighbours", neighbours, integer=True)
         if self.neighbours < 3:
             raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
