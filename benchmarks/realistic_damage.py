@@ -2,16 +2,18 @@
 `mocapfill repair --method M`, scored against the ground truth in data units (mm).
 
     python benchmarks/realistic_damage.py [--files A.c3d,B.c3d] [--methods pmm,interp] [--seeds 0,1,2]
-        [--ratios 0.1,0.5] [--units-fracs 0.2,1.0] [--segment-seconds 2]
+        [--ratios 0.1,0.5] [--units-fracs 0.2,1.0] [--segment-seconds 2] [--out docs/results/realistic-damage]
 
 Default damage: `mask --ratio 0.5 --units-frac 0.2 --segment-seconds 2` (a fifth of the markers
 lose half their frames, about 10 % of the data). Prints, per file, damage and method, the RMSE
 over the removed coordinates (mean and std over the seeds), the share of them filled, and the
 wall time of the repair. `default` is `mocapfill repair` with no --method, exactly as a user runs
-it (with --validate). The repairs write no plots.
+it (with --validate). The repairs write no plots. With --out, the table also goes into
+OUT/summary.md with the command, version, commit, method versions and machine.
 """
 import argparse
 import dataclasses
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -35,21 +37,33 @@ def main():
     ap.add_argument("--ratios", default="0.5")
     ap.add_argument("--units-fracs", default="0.2")
     ap.add_argument("--segment-seconds", type=float, default=2.0)
+    ap.add_argument("--out", default=None)
     args = ap.parse_args()
     methods = args.methods.split(",")
     seeds = [int(s) for s in args.seeds.split(",")]
     ratios = [float(r) for r in args.ratios.split(",")]
     fracs = [float(f) for f in args.units_fracs.split(",")]
-    print(f"damage: mask --ratio R --units-frac F --segment-seconds {args.segment_seconds}, seeds {seeds}")
-    print(f"{'file':<26} {'R':>4} {'F':>4} {'method':<8} {'RMSE mm':>14} {'filled':>8} {'seconds':>8}")
+    from mocapfill.report import provenance, write_result
+    made_by = provenance(["local" if m == "default" else m for m in methods])
+    lines = ["```"]
+
+    def say(text):
+        print(text, flush=True)
+        lines.append(text)
+
+    say(f"damage: mask --ratio R --units-frac F --segment-seconds {args.segment_seconds}, seeds {seeds}")
+    say(f"{'file':<26} {'R':>4} {'F':>4} {'method':<8} {'RMSE mm':>14} {'filled':>8} {'seconds':>8}")
     for name in args.files.split(","):
         src = DATA / name if not Path(name).exists() else Path(name)
         for ratio in ratios:
             for frac in fracs:
-                damage(src, ratio, frac, args.segment_seconds, methods, seeds)
+                damage(src, ratio, frac, args.segment_seconds, methods, seeds, say)
+    if args.out:
+        write_result(args.out, "The default repair against PredictMissingMarkers and interpolation on realistic damage",
+                     "realistic_damage.py", sys.argv[1:], made_by, lines + ["```"])
 
 
-def damage(src, ratio, frac, segment_seconds, methods, seeds):
+def damage(src, ratio, frac, segment_seconds, methods, seeds, say=print):
     results = {m: ([], [], []) for m in methods}
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
@@ -74,7 +88,7 @@ def damage(src, ratio, frac, segment_seconds, methods, seeds):
     for m in methods:
         r, f, s = (np.array(v) for v in results[m])
         rm = f"{np.nanmean(r):6.1f} ({np.nanstd(r):4.1f})" if np.isfinite(r).any() else "   n/a"
-        print(f"{src.name:<26} {ratio:4.2f} {frac:4.2f} {m:<8} {rm:>14} {100 * f.mean():7.1f}% {s.mean():8.2f}", flush=True)
+        say(f"{src.name:<26} {ratio:4.2f} {frac:4.2f} {m:<8} {rm:>14} {100 * f.mean():7.1f}% {s.mean():8.2f}")
 
 
 if __name__ == "__main__":
