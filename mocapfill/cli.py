@@ -157,6 +157,11 @@ def info(files, as_json, rate):
             entry = {"path": p, "format": r.format, "kind": r.kind, "frames": r.frames, "rate": r.rate,
                      "units": r.units, "markers" if r.kind == "markers" else "channels": len(r.labels),
                      **r.gap_summary()}
+            source = r.source if isinstance(r.source, dict) else {}
+            if "model_outputs" in source:  # a C3D's other points, kept as they are
+                entry["model_outputs"], entry["virtual_points"] = source["model_outputs"], source["virtual_points"]
+            if source.get("header_notes"):
+                entry["notes"] = source["header_notes"]
         except MocapfillError as exc:
             entry, failed = {"path": p, "error": str(exc)}, failed + 1
         entries.append(entry)
@@ -169,9 +174,15 @@ def info(files, as_json, rate):
             count = e.get("markers", e.get("channels"))
             noun = "markers" if "markers" in e else "channels"
             rate_text = f"{e['rate']:g} Hz" if e["rate"] else "rate unknown"
-            click.echo(f"{e['path']}: {e['format']}, {e['frames']} frames, {rate_text}, {count} {noun}, "
+            others = ""
+            if e.get("model_outputs") or e.get("virtual_points"):
+                others = (f" (and {e['model_outputs']} model outputs, {e['virtual_points']} virtual points, "
+                          f"never filled)")
+            click.echo(f"{e['path']}: {e['format']}, {e['frames']} frames, {rate_text}, {count} {noun}{others}, "
                        f"{100 * e['missing_fraction']:.1f}% missing in {e['gaps']} gaps "
                        f"(longest {e['longest_gap_frames']} frames)")
+            for note in e.get("notes", []):
+                click.echo(f"  note: {note}")
     for e in entries:
         if "error" in e:
             click.echo(f"mocapfill: {e['error']}", err=True)

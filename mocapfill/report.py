@@ -304,7 +304,7 @@ def write_benchmark(out_dir: Path, table: pd.DataFrame, summary: dict) -> None:
 
 def provenance(method_names: list[str] | None = None) -> list[str]:
     """Markdown lines saying what produced a measured result: mocapfill's version and commit (with
-    `+changes` when the work tree differs from it), the versions of the methods involved, the
+    `+changes` when the code in the work tree differs from it), the versions of the methods involved, the
     machine and the date."""
     import datetime
     import platform
@@ -315,7 +315,10 @@ def provenance(method_names: list[str] | None = None) -> list[str]:
     try:
         commit = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True,
                                 text=True, timeout=10).stdout.strip() or "unknown"
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+        # only the code counts: a benchmark rewriting its own docs/results file is not a change
+        # to what produced the result
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "mocapfill",
+                                "benchmarks", "pyproject.toml"], cwd=root,
                                capture_output=True, text=True, timeout=10).stdout.strip()
         commit += "+changes" if dirty else ""
     except (OSError, subprocess.SubprocessError):

@@ -267,3 +267,67 @@ def test_dispatch_errors(tmp_path):
         formats.read(tmp_path / "x.doc")
     with pytest.raises(InputError, match="no such file"):
         formats.read(tmp_path / "none.c3d")
+
+
+@pytest.mark.parametrize("name", ["hdm_mm_200.c3d", "rolling_200.c3d", "cmu_85_02_200.c3d", "int_analog.c3d"])
+def test_c3d_written_by_ezc3d_reads_as_its_source_and_repairs_in_place(tmp_path, name):
+    """ezc3d (pyomeca, Kinetics Toolkit, biorbd) writes -1.0 in the header's scale word for float
+    data whatever POINT:SCALE says; the parameters are authoritative, so the file reads."""
+    written = tmp_path / name
+    ezc3d.c3d(str(fixture(name))).write(str(written))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with open(written, "rb") as handle:
+            try:
+                c3d.Reader(handle)
+                strict = True
+            except AssertionError:
+                strict = False
+    source, copy = formats.read(fixture(name)), formats.read(written)
+    assert copy.names == source.names and copy.rate == source.rate and copy.frames == source.frames
+    np.testing.assert_array_equal(np.isnan(copy.values), np.isnan(source.values))
+    np.testing.assert_allclose(copy.values, source.values, atol=0.051, equal_nan=True)
+    assert strict or copy.source["header_notes"]  # a mismatch the package refuses is noted, not fatal
+    # a fill is written into the ezc3d file without touching its header or parameters
+    values = copy.values.copy()
+    values[10:20, 0:3] = np.nan
+    damaged = copy.with_values(values)
+    damaged.original = values.copy()
+    out = tmp_path / "filled.c3d"
+    formats.write(damaged.with_values(copy.values), out)
+    start = copy.source["start"]
+    assert out.read_bytes()[:start] == written.read_bytes()[:start]
+    np.testing.assert_allclose(formats.read(out).values, copy.values, atol=0.051, equal_nan=True)
+
+
+def test_clinical_c3d_fills_markers_only_and_keeps_model_outputs_byte_identical(tmp_path):
+    """Plug-in Gait stores angles, forces, moments and powers (POINT:ANGLES, ...) and virtual
+    points (modelled markers, segment axes) as points: only the markers are the recording."""
+    from conftest import run_cli, shared
+    src = shared("gait/treadmill_events.c3d")
+    rec = formats.read(src)
+    assert (len(rec.names), rec.source["model_outputs"], rec.source["virtual_points"]) == (26, 46, 52)
+    assert "RKneeAngles" not in rec.names and "PELO" not in rec.names and "RASIS" in rec.names
+    info = run_cli("info", "--json", src)
+    entry = __import__("json").loads(info.stdout)[0]
+    assert (entry["markers"], entry["model_outputs"], entry["virtual_points"]) == (26, 46, 52)
+    # damage the markers, repair: every byte outside the markers' point words stays the source's
+    masked, repaired = tmp_path / "masked", tmp_path / "repaired"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.2", "--units-frac", "0.3", "--seed", "3").returncode == 0
+    assert run_cli("repair", masked / src.name, "-o", repaired, "--no-plots", "--no-validate").returncode == 0
+    before, after = np.frombuffer(src.read_bytes(), np.uint8), np.frombuffer((repaired / src.name).read_bytes(), np.uint8)
+    lay = rec.source
+    item = lay["dtype"].itemsize
+    allowed = np.zeros(before.size, dtype=bool)
+    frame = np.arange(lay["frames"])[:, None] * lay["frame_words"]
+    for point in lay["markers"]:
+        words = lay["start"] + (frame + 4 * point + np.arange(4)[None]) * item
+        allowed[(words[..., None] + np.arange(item)).ravel()] = True
+    changed = np.flatnonzero(before != after)
+    assert changed.size > 0 and allowed[changed].all()
+    filled = formats.read(repaired / src.name)
+    assert not np.isnan(filled.values).any()
+    from mocapfill.damage import read_truth
+    truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
+    error = np.sqrt(np.mean((filled.values - truth)[removed] ** 2))
+    assert error < 3.0, error  # mm, over the removed values (1.4 mm when written)

@@ -23,6 +23,98 @@ log = logging.getLogger(__name__)
 INT16_MAX = 32767
 
 
+# POINT parameters listing a clinical model's outputs (Plug-in Gait and other Vicon models): stored
+# as points, but angles, forces, moments and powers, never filled from neighbouring markers
+MODEL_OUTPUT_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REACTIONS")
+
+
+def point_kinds(reader, labels: list[str]) -> list[str]:
+    """Each point's kind: "model output" (listed in POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS
+    or REACTIONS), "virtual" (computed from the markers: listed in another POINT:TYPE_GROUPS group
+    such as MODELED_MARKERS, a segment's origin and axis points (_axis_points), a joint centre *JC,
+    a centre of mass) or "marker". Names only: a model's other computed points (the Oxford foot
+    model's LArchHeight, LHE1, ...) are not told apart and count as markers."""
+    def listed(name):
+        try:
+            param = reader.get(f"POINT:{name}")
+            return {_text(x) for x in param.string_array.ravel()} if param is not None else set()
+        except Exception:  # not a string parameter
+            return set()
+
+    outputs = set().union(*(listed(g) for g in MODEL_OUTPUT_GROUPS))
+    groups = set()
+    try:
+        types = reader.get("POINT:TYPE_GROUPS")
+        if types is not None:
+            groups = {_text(x) for x in types.string_array.ravel()} - set(MODEL_OUTPUT_GROUPS)
+    except Exception:
+        pass
+    virtual = set().union(*(listed(g) for g in groups if g)) - {""}
+    bare = [label.split(":")[-1] for label in labels]
+    present = set(bare)
+    kinds = []
+    for label, name in zip(labels, bare):
+        if label in outputs or name in outputs:
+            kinds.append("model output")
+        elif (label in virtual or name in virtual or name.upper().startswith(("CENTREOFMASS", "CENTEROFMASS"))
+              or (len(name) > 2 and name.endswith("JC"))
+              or _axis_points(present, name)):
+            kinds.append("virtual")
+        else:
+            kinds.append("marker")
+    return kinds
+
+
+def _point_labels(reader) -> list[str]:
+    """POINT:LABELS, then LABELS2, LABELS3, ... (a file of more than 255 points continues them
+    there: the 12 overground gait trials list 290)."""
+    labels = [_text(label) for label in reader.point_labels]
+    for k in range(2, 100):
+        try:
+            more = reader.get(f"POINT:LABELS{k}")
+            if more is None:
+                break
+            labels += [_text(x) for x in more.string_array.ravel()]
+        except Exception:  # not a string parameter: the labels end here
+            break
+    return labels
+
+
+def _axis_points(present: set[str], name: str) -> bool:
+    """Whether `name` is one of a segment's origin and axis points: PO/PA/PL/PP (Plug-in Gait) or
+    P0..P3 / P1..P3 beside a P (the Oxford foot model), all present."""
+    if len(name) < 3:
+        return False
+    stem, last = name[:-1], name[-1]
+    if last in "OALP" and all(stem + c in present for c in "OALP"):
+        return True
+    return last in "0123" and all(stem + c in present for c in "123") and (stem + "0" in present or stem in present)
+
+
+class _TolerantReader:
+    """c3d.Reader whose header/parameter consistency check lets the parameters win where the C3D
+    documentation makes them authoritative (scale and rate: ezc3d always writes -1.0 in the
+    header's scale word for float data), noting the mismatch instead of refusing the file."""
+
+    @staticmethod
+    def make(handle):
+        import c3d
+
+        class Reader(c3d.Reader):
+            def _check_metadata(self):
+                header = self._header
+                self.header_notes = []
+                for field, value, name in (("scale_factor", self.point_scale, "POINT:SCALE"),
+                                           ("frame_rate", self.point_rate, "POINT:RATE")):
+                    if getattr(header, field) != value:
+                        self.header_notes.append(f"the header's {field.replace('_', ' ')} ({getattr(header, field):g}) "
+                                                 f"differs from {name} ({value:g}): the parameter is used")
+                        setattr(header, field, value)  # in memory only: the file is never rewritten here
+                super()._check_metadata()
+
+        return Reader(handle)
+
+
 def _layout(reader, path: Path) -> dict:
     proc = reader.proc_type
     scale = float(reader.point_scale)
@@ -112,19 +204,25 @@ def _point_words(raw: bytes, lay: dict) -> np.ndarray:
 
 
 def read(path: Path, rate=None) -> Recording:
-    import c3d
-
     with open(path, "rb") as handle, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            reader = c3d.Reader(handle)
+            reader = _TolerantReader.make(handle)
         except Exception as exc:
             raise InputError(path, f"not a valid C3D file ({exc})") from None
         lay = _layout(reader, path)
-        labels = [_text(label) for label in reader.point_labels]
+        labels = _point_labels(reader)
         if len(labels) < lay["points"]:
             labels += [f"M{i + 1:03d}" for i in range(len(labels), lay["points"])]
         labels = [label or f"M{i + 1:03d}" for i, label in enumerate(labels[: lay["points"]])]
+        kinds = point_kinds(reader, labels)
+        lay["markers"] = np.array([i for i, k in enumerate(kinds) if k == "marker"], dtype=np.int64)
+        lay["model_outputs"] = kinds.count("model output")
+        lay["virtual_points"] = kinds.count("virtual")
+        lay["header_notes"] = list(getattr(reader, "header_notes", []))
+        if lay["markers"].size == 0:
+            raise InputError(path, f"holds no marker data: its {lay['points']} points are "
+                                   f"{lay['model_outputs']} model outputs and {lay['virtual_points']} virtual points")
         point_rate = float(reader.point_rate)
         units = "mm"
         try:
@@ -142,9 +240,12 @@ def read(path: Path, rate=None) -> Recording:
     invalid |= np.all(xyz == 0.0, axis=2)  # (0, 0, 0) is the other common convention
     invalid |= ~np.all(np.isfinite(xyz), axis=2)
     xyz[invalid] = np.nan
-    values = xyz.reshape(lay["frames"], 3 * lay["points"])
+    # only the markers are the recording: model outputs and virtual points stay in the file as
+    # they are (a write copies the source and patches marker words only)
+    markers = lay["markers"]
+    values = xyz[:, markers].reshape(lay["frames"], 3 * markers.size)
     lay["labels_raw"] = labels
-    return Recording(values, labels, point_rate, units, "markers", source=lay, events=events)
+    return Recording(values, [labels[i] for i in markers], point_rate, units, "markers", source=lay, events=events)
 
 
 def _events(reader, rate: float, first_frame: int) -> list[tuple[str, str, int]]:
@@ -190,8 +291,9 @@ def encode(recording: Recording) -> bytes:
     if stat.st_size != lay["size"] or stat.st_mtime_ns != lay["mtime"]:
         raise InputError(src, "changed on disk while it was being repaired")
     data = bytearray(src.read_bytes())
-    new = recording.values.reshape(lay["frames"], lay["points"], 3)
-    old = recording.original.reshape(lay["frames"], lay["points"], 3)
+    markers = lay["markers"]
+    new = recording.values.reshape(lay["frames"], markers.size, 3)
+    old = recording.original.reshape(lay["frames"], markers.size, 3)
     new_missing = np.any(np.isnan(new), axis=2)
     old_missing = np.any(np.isnan(old), axis=2)
     filled = ~new_missing & (old_missing | np.any(new != old, axis=2))
@@ -213,7 +315,7 @@ def encode(recording: Recording) -> bytes:
     if not lay["is_float"]:
         words[:, :3] = np.rint(words[:, :3] / abs(lay["scale"]))
     item = lay["dtype"].itemsize
-    offsets = lay["start"] + (frames * lay["frame_words"] + 4 * points) * item
+    offsets = lay["start"] + (frames * lay["frame_words"] + 4 * markers[points]) * item
     if lay["is_float"] and lay["proc"] == "DEC":
         encoded = _ieee_to_dec_bytes(words.astype(np.float32)).reshape(frames.size, 4 * item)
     else:
