@@ -91,7 +91,7 @@ def main():
         for trial in TRIALS:
             source = formats.read(DATA / trial)
             for kind, label in DAMAGES.items():
-                results = {m: ([], []) for m in methods}
+                results = {m: [[], []] for m in methods}
                 for seed in args.seeds.split(","):
                     rng = np.random.default_rng([int(seed), sum(map(ord, kind))])
                     removed = damage(source.values, source.rate, kind, rng)
