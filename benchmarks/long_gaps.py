@@ -63,7 +63,7 @@ def damage(truth: np.ndarray, rate: float, kind: str, rng: np.random.Generator) 
 
 def repair(path: Path, out: Path, method: str) -> np.ndarray:
     name, _, params = method.partition(":")
-    options = RepairOptions(method=name, params=tuple(p for p in params.split(",") if p), plots=False,
+    options = RepairOptions(method=name, params=tuple(tuple(p.split("=", 1)) for p in params.split(",") if p), plots=False,
                             validate=False)
     repair_run([str(path)], out, options)
     return formats.read(out / path.name).values
