@@ -236,6 +236,9 @@ CORE, NEAREST, HALO = 16, 4, 32
 GROUP_TOLERANCE = 0.10
 GROUP_CANDIDATES, GROUP_SIZE = 12, 6
 GROUP_TIE = 1.5
+# a group carries a marker only if three of its members are seen in this share of the gap's frames
+# (a foot group lost with the shin marker it carried put it 1.5 m off in HDM_mm)
+GROUP_COVERAGE = 0.5
 FILLED_WEIGHT = 0.25  # a partner's earlier fill against its observed position, in the template's frames
 
 
@@ -337,6 +340,8 @@ def _template(P, seen, spread, floor, i, s, e, reach, power, filled=None):
         return None
     tried = []  # (error where i is seen, mean distance of the group from i, placed positions)
     for chosen in rigid_groups(P, seen, spread, i, s, e, reference):
+        if np.mean(seen[s:e][:, chosen].sum(axis=1) >= 3) < GROUP_COVERAGE:
+            continue  # seen too little in the gap to carry it (the rest would be a line or fills)
         placed = _carried(P, seen, spread, floor, power, i, chosen, a, b, s, e, filled)
         if placed is None or not np.isfinite(placed[s - a:e - a]).all():
             continue
