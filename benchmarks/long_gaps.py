@@ -106,9 +106,12 @@ def main():
                         results[m][1] += truth_rigid_pair_errors(truth, removed, filled)["200+"]
                 for m in methods:
                     sq, shape = results[m]
-                    rmse = float(np.sqrt(np.nanmean(np.concatenate(sq))))
-                    kept = f"{np.nanmedian(shape):.1f} ({np.nanquantile(shape, 0.9):.1f})" if shape else "-"
-                    say(f"| {trial} | {label} | {m} | {rmse:.1f} | {kept} |")
+                    sq = np.concatenate(sq)
+                    done = sq[np.isfinite(sq)]  # pmm fills nothing when every marker has a gap
+                    rmse = f"{np.sqrt(done.mean()):.1f}" if done.size else "n/a"
+                    shape = np.array(shape)[np.isfinite(shape)]
+                    kept = f"{np.median(shape):.1f} ({np.quantile(shape, 0.9):.1f})" if shape.size else "-"
+                    say(f"| {trial} | {label} | {m} | {rmse} | {kept} |")
     if args.out:
         write_result(args.out, "Long gaps with ground truth", "long_gaps.py", sys.argv[1:], made_by, lines)
 
