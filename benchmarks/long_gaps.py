@@ -1,7 +1,7 @@
 """Long gaps with ground truth: markers lost for most of a trial, as on 03_rolling, where their
 neighbours have gaps of their own.
 
-    python benchmarks/long_gaps.py [--methods local,local:template=False,pmm,interp] [--seeds 10,11]
+    python benchmarks/long_gaps.py [--methods local,local:shape=False,local:template=False,pmm,interp] [--seeds 10,11]
                                    [--out docs/results/long-gaps]
 
 Each shared complete trial is damaged three ways (seeded, the same damage for every method):
@@ -71,7 +71,7 @@ def repair(path: Path, out: Path, method: str) -> np.ndarray:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--methods", default="local,local:template=False,pmm,interp")
+    ap.add_argument("--methods", default="local,local:shape=False,local:template=False,pmm,interp")
     ap.add_argument("--seeds", default="10,11")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()

@@ -331,3 +331,63 @@ def test_clinical_c3d_fills_markers_only_and_keeps_model_outputs_byte_identical(
     truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
     error = np.sqrt(np.mean((filled.values - truth)[removed] ** 2))
     assert error < 3.0, error  # mm, over the removed values (1.4 mm when written)
+
+
+TRC_FILES = ["formats/trc/opensim-core_dataWithBlanksForMissingMarkers.trc", "formats/trc/opensim-core_markers_walk.trc",
+             "formats/trc/pose2sim_S00_P01_T02_Participants1-2_P1_0-100.trc", "gait/motion_capture_run.trc",
+             "gait/subject01_walk1.trc"]
+
+
+@pytest.mark.parametrize("name", TRC_FILES)
+def test_trc_reads_every_shared_export_and_writes_it_back_byte_identical(tmp_path, name):
+    from conftest import shared
+    src = shared(name)
+    rec = formats.read(src)
+    expected = {"opensim-core_dataWithBlanksForMissingMarkers.trc": (464, 40, 250.0, "mm", 45015),
+                "opensim-core_markers_walk.trc": (238, 41, 100.0, "mm", 0),
+                "pose2sim_S00_P01_T02_Participants1-2_P1_0-100.trc": (100, 21, 60.0, "m", 0),
+                "motion_capture_run.trc": (510, 42, 100.0, "mm", 0), "subject01_walk1.trc": (151, 41, 60.0, "mm", 0)}
+    frames, markers, rate, units, empty = expected[src.name]
+    assert (rec.format, rec.frames, len(rec.names), rec.rate, rec.units) == ("trc", frames, markers, rate, units)
+    assert int(np.isnan(rec.values).sum()) == empty
+    formats.write(rec, tmp_path / src.name)
+    assert (tmp_path / src.name).read_bytes() == src.read_bytes()
+    # the same file named .txt is still a TRC
+    (tmp_path / "copy.txt").write_bytes(src.read_bytes())
+    assert formats.read(tmp_path / "copy.txt").format == "trc"
+
+
+def test_trc_repair_changes_only_the_gap_cells(tmp_path):
+    """A complete TRC masked and repaired: every header line and every observed cell is the
+    source's byte for byte; only the removed cells carry new numbers, close to the truth."""
+    from conftest import run_cli, shared
+    from mocapfill.damage import read_truth
+    src = shared("gait/motion_capture_run.trc")
+    masked, repaired = tmp_path / "masked", tmp_path / "repaired"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.3", "--units-frac", "0.3", "--seed", "2").returncode == 0
+    damaged = (masked / src.name).read_text().splitlines()
+    assert run_cli("repair", masked / src.name, "-o", repaired, "--no-plots").returncode == 0
+    before, after = src.read_text().splitlines(), (repaired / src.name).read_text().splitlines()
+    assert len(before) == len(after) == len(damaged) and before[:6] == after[:6]
+    truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
+    rows = formats.read(src).source["rows_at"]
+    for r, i in enumerate(rows):
+        a, b, d = before[i].split("\t"), after[i].split("\t"), damaged[i].split("\t")
+        for c in range(len(a)):
+            if c >= 2 and c - 2 < removed.shape[1] and removed[r, c - 2]:
+                assert d[c] == "" and b[c] != ""
+            else:
+                assert a[c] == b[c]
+    filled = formats.read(repaired / src.name).values
+    assert np.sqrt(np.mean((filled - truth)[removed] ** 2)) < 10.0  # mm
+
+
+def test_trc_with_blank_cells_is_filled_in_place(tmp_path):
+    from conftest import shared
+    src = shared("formats/trc/opensim-core_dataWithBlanksForMissingMarkers.trc")
+    rec = formats.read(src)
+    filled = np.where(np.isnan(rec.values), 123.5, rec.values)
+    formats.write(rec.with_values(filled), tmp_path / src.name)
+    back = formats.read(tmp_path / src.name)
+    np.testing.assert_allclose(back.values, filled)
+    assert (tmp_path / src.name).read_text().splitlines()[:6] == src.read_text().splitlines()[:6]

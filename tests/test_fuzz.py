@@ -140,6 +140,63 @@ def csv_corpus():
     return out + binary
 
 
+def trc_corpus():
+    rng = np.random.default_rng(13)
+    text = fixture("walk_40.trc").read_text()
+    lines = text.splitlines(keepends=True)
+    cases = []
+    for k in range(6):  # truncation at every header line (and within it)
+        for cut in (0, 1, len(lines[k]) // 2):
+            cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True))
+    for k in range(30):  # ragged rows: numbers too many, or a row that stops early
+        bad = list(lines)
+        i = int(rng.integers(6, len(bad)))
+        cells = bad[i].rstrip("\n").split("\t")
+        if k % 2:
+            bad[i] = "\t".join(cells + ["1.0"] * int(rng.integers(1, 5))) + "\n"
+        else:
+            bad[i] = "\t".join(cells[: int(rng.integers(2, len(cells) - 1))]) + "\n"
+        cases.append((f"ragged{k}", "".join(bad), True))
+    for k in range(30):  # text in numeric cells
+        bad = list(lines)
+        i = int(rng.integers(6, len(bad)))
+        cells = bad[i].rstrip("\n").split("\t")
+        cells[int(rng.integers(2, len(cells)))] = ["abc", "1.2.3", "--", "0x1F", "1e", "NaNa"][k % 6]
+        bad[i] = "\t".join(cells) + "\n"
+        cases.append((f"text{k}", "".join(bad), True))
+    for k in range(20):  # wrong header counts: read what is there
+        bad = list(lines)
+        values = bad[2].split("\t")
+        bad[2] = bad[2].replace(values[4], str(int(rng.integers(0, 10**6))), 1) if len(values) > 4 else bad[2]
+        cases.append((f"counts{k}", "".join(bad), False))
+    for k in range(20):  # the X1/Y1/Z1 line broken
+        bad = list(lines)
+        cells = bad[4].rstrip("\n").split("\t")
+        cells[int(rng.integers(2, len(cells)))] = ["Q7", "X", "Y99", ""][k % 4]
+        bad[4] = "\t".join(cells) + "\n"
+        cases.append((f"axes{k}", "".join(bad), k % 4 != 3 or None))
+    cases = [(n, t, f if f is not None else False) for n, t, f in cases]
+    dup = list(lines)
+    dup[3] = dup[3].replace("L.Shoulder", "R.Shoulder", 1)
+    cases.append(("duplicate-names", "".join(dup), False))
+    cases.append(("million-columns", "".join(lines[:3]) + "Frame#\tTime" + "\tM" * 1_000_000 + "\n", True))
+    cases.append(("no-rows", "".join(lines[:6]), True))
+    cases.append(("not-frame-time", "".join(lines[:3]) + "Foo\tBar\n" + "".join(lines[4:]), True))
+    for k in range(40):  # truncations at random offsets (some leave a valid file)
+        cases.append((f"cut{k}", text[:int(rng.integers(1, len(text)))], False))
+    for k in range(50):  # random character flips
+        b = list(text)
+        for q in rng.integers(0, len(b), size=3):
+            b[q] = chr(int(rng.integers(32, 127)))
+        cases.append((f"flip{k}", "".join(b), False))
+    out = [(n, t.encode("utf-8"), f) for n, t, f in cases]
+    out += [("nonutf8", text.encode() + b"\xff\xfe", True), ("bom", b"\xef\xbb\xbf" + text.encode(), False),
+            ("crlf", text.replace("\n", "\r\n").encode(), False),
+            ("mixed-endings", "".join(l.replace("\n", "\r\n") if i % 2 else l for i, l in enumerate(lines)).encode(), False),
+            ("nul", text.encode()[:500] + b"\x00" + text.encode()[500:], True)]
+    return out
+
+
 def bvh_corpus():
     rng = np.random.default_rng(11)
     text = fixture("mocapbank_120.bvh").read_text()
@@ -308,6 +365,11 @@ def test_c3d_corpus(tmp_path):
 
 def test_csv_corpus(tmp_path):
     outcomes = run_corpus(tmp_path, ".csv", csv_corpus())
+    assert outcomes.count("error") >= 60
+
+
+def test_trc_corpus(tmp_path):
+    outcomes = run_corpus(tmp_path, ".trc", trc_corpus())
     assert outcomes.count("error") >= 60
 
 

@@ -16,20 +16,26 @@ from ..errors import InputError, OutputError, UsageError
 from ..recording import Recording
 
 SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".txt": "csv", ".tsv": "csv", ".bvh": "bvh",
-            ".h5": "hdf5", ".hdf5": "hdf5"}
+            ".h5": "hdf5", ".hdf5": "hdf5", ".trc": "trc"}
 
 
 def format_of(path) -> str:
+    """The format of `path`: by its suffix, and for text suffixes by its content too (a `.txt` or
+    `.csv` that starts with a TRC's PathFileType line is a TRC)."""
     suffix = Path(path).suffix.lower()
     if suffix not in SUFFIXES:
         raise InputError(path, f"unknown file type {suffix or '(no suffix)'!r}; "
                                f"expected one of {', '.join(sorted(SUFFIXES))}")
+    if SUFFIXES[suffix] == "csv":
+        from .trc import looks_like_trc
+        if looks_like_trc(Path(path)):
+            return "trc"
     return SUFFIXES[suffix]
 
 
 def _module(fmt: str):
-    from . import bvh, c3d, csv, hdf5
-    return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5}[fmt]
+    from . import bvh, c3d, csv, hdf5, trc
+    return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5, "trc": trc}[fmt]
 
 
 def read_manifest(path, required: tuple, what: str) -> list[dict]:
@@ -128,10 +134,13 @@ def write(recording: Recording, path) -> None:
     """Write `recording` in its own format to `path`, atomically (a temporary name, then rename).
     Every writer builds the file's bytes in memory first: only Python's own write touches the
     disk, so a full disk is an OSError (caught by the caller), never a crash inside a C library."""
-    fmt = format_of(path)
-    if recording.format and fmt != recording.format:
+    fmt = SUFFIXES.get(Path(path).suffix.lower())
+    if fmt is None:
+        format_of(path)  # the unknown-suffix error
+    text_formats = {"csv", "trc"}  # one suffix family: a TRC may be named .txt
+    if recording.format and fmt != recording.format and not {fmt, recording.format} <= text_formats:
         raise UsageError(f"{path}: cannot write a {recording.format} recording as {fmt}")
-    write_bytes(path, _module(fmt).encode(recording))
+    write_bytes(path, _module(recording.format or fmt).encode(recording))
 
 
 def write_bytes(path, data: bytes) -> None:

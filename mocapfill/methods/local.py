@@ -14,6 +14,9 @@ Predictors per gap (marker i missing on frames s..e-1):
   gap, i is carried on a group of its nearest markers that keep their distances to one another
   through the gap as they had them where i is seen (rigid_groups), moved with whichever of them
   are seen at each frame. On 03_rolling it keeps a knee marker, lost for an 11-s roll, on its leg.
+- **shape** (`shape=True`, the default): fills of gaps of 200+ frames are then moved to keep the
+  distances of marker pairs that are rigid where both are seen (keep_shape), eased in from the
+  data so no seam appears.
 - **factors** (`factors=K`, off by default): a factor analysis of the frames about their moving
   centroid (methods/factor_frames.py), predicting i from whatever its frames observe, plus the
   same residual correction.
@@ -492,7 +495,7 @@ def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.nd
 
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-               template: bool = True, shape: bool = False,
+               template: bool = True, shape: bool = True,
                across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
     `across` (optional) is a pair of [frames, 3M] predictions of every coordinate from other
@@ -556,7 +559,7 @@ def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[
 
 def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                 pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
-                template: bool = True, shape: bool = False,
+                template: bool = True, shape: bool = True,
                 across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
@@ -807,15 +810,15 @@ class Local(Method):
     version = 5  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing;
     # 4: no seam (ease_seams), the sd of a weighted fill with its predictors' errors correlated and
     # scaled with gap length where no pretend gap fits; opt-in template and shape; 5: the template
-    # (a rigid group checked through the gap) on by default, predictors of long gaps weighed by
-    # their wander, no regression where a gap outgrows the frames its marker is seen in
+    # (a rigid group checked through the gap) and keep_shape on by default, predictors of long
+    # gaps weighed by their wander, no regression where a gap outgrows the frames its marker is seen in
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
     memory_factor = 16  # values, sd, two passes' copies; neighbourhoods and distance bands are bounded
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
-                 weighting: str = "marker", factors: int = 0, template: bool = True, shape: bool = False):
+                 weighting: str = "marker", factors: int = 0, template: bool = True, shape: bool = True):
         self.neighbours = positive("neighbours", neighbours, integer=True)
         if self.neighbours < 3:
             raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
