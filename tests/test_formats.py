@@ -391,3 +391,47 @@ def test_trc_with_blank_cells_is_filled_in_place(tmp_path):
     back = formats.read(tmp_path / src.name)
     np.testing.assert_allclose(back.values, filled)
     assert (tmp_path / src.name).read_text().splitlines()[:6] == src.read_text().splitlines()[:6]
+
+
+def qtm_text(values: np.ndarray, names: list[str], frame_time: bool = True, rate: float = 120.0,
+             stated_frames: int | None = None) -> str:
+    """A QTM TSV export in the newer layout (TRAJECTORY_TYPES, a Frame/Time column header), with
+    unseen markers written as QTM writes them, 0.000 0.000 0.000."""
+    head = [f"NO_OF_FRAMES\t{stated_frames or len(values)}", "NO_OF_CAMERAS\t8", f"NO_OF_MARKERS\t{len(names)}",
+            f"FREQUENCY\t{rate:g}", "NO_OF_ANALOG\t0", "ANALOG_FREQUENCY\t0", "DESCRIPTION\t--",
+            "TIME_STAMP\t2026-12-18, 01:00:00\t1.0", "DATA_INCLUDED\t3D", "MARKER_NAMES\t" + "\t".join(names),
+            "TRAJECTORY_TYPES\t" + "\t".join(["Measured"] * len(names))]
+    if frame_time:
+        head.append("Frame\tTime\t" + "\t".join(f"{n} {a}" for n in names for a in "XYZ"))
+    rows = []
+    for f, row in enumerate(np.nan_to_num(values, nan=0.0)):
+        cells = [f"{v:.3f}" for v in row]
+        rows.append("\t".join(([str(f + 1), f"{f / rate:.5f}"] if frame_time else []) + cells))
+    return "\r\n".join(head + rows) + "\r\n"
+
+
+def test_qtm_tsv_reads_the_shared_export_and_a_newer_layout(tmp_path):
+    from conftest import shared
+    src = shared("formats/qualisys-tsv/scmocap2_mocap.tsv")  # GPL-3.0: read in place, never copied
+    rec = formats.read(src)
+    assert (rec.format, rec.frames, len(rec.names), rec.rate, rec.names[0]) == ("qtm", 210, 62, 120.0, "P1Head_FL")
+    assert rec.source["header_notes"] == ["the header says NO_OF_FRAMES 5520; the file holds 210"]
+    formats.write(rec, tmp_path / "same.tsv")
+    assert (tmp_path / "same.tsv").read_bytes() == src.read_bytes()
+    # the newer layout, built from a fixture: Frame/Time columns, CRLF, zeros for unseen markers
+    base = formats.read(fixture("hdm_mm_200.c3d"))
+    values = np.round(base.values, 3)
+    values[50:90, 3:6] = np.nan
+    path = tmp_path / "newer.txt"
+    path.write_text(qtm_text(values, base.names), newline="")
+    rec = formats.read(path)
+    assert rec.format == "qtm" and rec.names == base.names and rec.rate == 120.0
+    np.testing.assert_array_equal(np.isnan(rec.values), np.isnan(values))
+    np.testing.assert_allclose(rec.values, values, equal_nan=True)
+    filled = np.where(np.isnan(rec.values), 7.25, rec.values)
+    formats.write(rec.with_values(filled), tmp_path / "filled.txt")
+    back = (tmp_path / "filled.txt").read_bytes().split(b"\r\n")
+    source = path.read_bytes().split(b"\r\n")
+    changed = [k for k, (a, b) in enumerate(zip(source, back)) if a != b]
+    assert len(back) == len(source) and changed == [12 + f for f in range(50, 90)]  # only the gap rows
+    np.testing.assert_allclose(formats.read(tmp_path / "filled.txt").values, filled)

@@ -140,6 +140,25 @@ def csv_corpus():
     return out + binary
 
 
+def text_mutations(text: str, rng) -> list:
+    """Mutations every text format must survive: truncations at random offsets and random
+    character flips (either outcome allowed), bytes that are not UTF-8 and NULs (refused), a BOM,
+    CRLF and mixed line endings (read)."""
+    cases = [(f"cut{k}", text[:int(rng.integers(1, len(text)))].encode(), False) for k in range(40)]
+    for k in range(50):
+        b = list(text)
+        for q in rng.integers(0, len(b), size=3):
+            b[q] = chr(int(rng.integers(32, 127)))
+        cases.append((f"flip{k}", "".join(b).encode(), False))
+    lines = text.splitlines(keepends=True)
+    middle = len(text.encode()) // 2
+    return cases + [("nonutf8", text.encode() + b"\xff\xfe", True), ("bom", b"\xef\xbb\xbf" + text.encode(), False),
+                    ("crlf", text.replace("\n", "\r\n").encode(), False),
+                    ("mixed-endings", "".join(l.replace("\n", "\r\n") if i % 2 else l
+                                              for i, l in enumerate(lines)).encode(), False),
+                    ("nul", text.encode()[:middle] + b"\x00" + text.encode()[middle:], True)]
+
+
 def trc_corpus():
     rng = np.random.default_rng(13)
     text = fixture("walk_40.trc").read_text()
@@ -182,19 +201,52 @@ def trc_corpus():
     cases.append(("million-columns", "".join(lines[:3]) + "Frame#\tTime" + "\tM" * 1_000_000 + "\n", True))
     cases.append(("no-rows", "".join(lines[:6]), True))
     cases.append(("not-frame-time", "".join(lines[:3]) + "Foo\tBar\n" + "".join(lines[4:]), True))
-    for k in range(40):  # truncations at random offsets (some leave a valid file)
-        cases.append((f"cut{k}", text[:int(rng.integers(1, len(text)))], False))
-    for k in range(50):  # random character flips
-        b = list(text)
-        for q in rng.integers(0, len(b), size=3):
-            b[q] = chr(int(rng.integers(32, 127)))
-        cases.append((f"flip{k}", "".join(b), False))
-    out = [(n, t.encode("utf-8"), f) for n, t, f in cases]
-    out += [("nonutf8", text.encode() + b"\xff\xfe", True), ("bom", b"\xef\xbb\xbf" + text.encode(), False),
-            ("crlf", text.replace("\n", "\r\n").encode(), False),
-            ("mixed-endings", "".join(l.replace("\n", "\r\n") if i % 2 else l for i, l in enumerate(lines)).encode(), False),
-            ("nul", text.encode()[:500] + b"\x00" + text.encode()[500:], True)]
-    return out
+    return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
+
+
+def qtm_corpus():
+    """Mutations of a QTM TSV export built from a fixture (the shared QTM file is GPL-3.0 and is
+    never copied into the project)."""
+    from test_formats import qtm_text
+    rng = np.random.default_rng(17)
+    base = formats.read(fixture("hdm_mm_200.c3d"))
+    text = qtm_text(np.round(base.values[:30, :30], 3), base.names[:10]).replace("\r\n", "\n")
+    lines = text.splitlines(keepends=True)
+    cases = []
+    for k in range(12):  # truncation at every header line (and within it)
+        for cut in (0, len(lines[k]) // 2):
+            cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], k <= 9))
+    for k in range(30):  # ragged rows
+        bad = list(lines)
+        i = int(rng.integers(12, len(bad)))
+        cells = bad[i].rstrip("\n").split("\t")
+        cells = cells + ["1.0"] * int(rng.integers(1, 4)) if k % 2 else cells[: int(rng.integers(1, len(cells) - 1))]
+        bad[i] = "\t".join(cells) + "\n"
+        cases.append((f"ragged{k}", "".join(bad), True))
+    for k in range(30):  # text in numeric cells
+        bad = list(lines)
+        i = int(rng.integers(12, len(bad)))
+        cells = bad[i].rstrip("\n").split("\t")
+        cells[int(rng.integers(2, len(cells)))] = ["abc", "1.2.3", "--", "0x1F", "1e", "NaNa"][k % 6]
+        bad[i] = "\t".join(cells) + "\n"
+        cases.append((f"text{k}", "".join(bad), True))
+    for k in range(20):  # wrong counts in the header: read what is there
+        bad = list(lines)
+        bad[0] = f"NO_OF_FRAMES\t{int(rng.integers(0, 10**7))}\n"
+        bad[2] = f"NO_OF_MARKERS\t{int(rng.integers(0, 500))}\n"
+        cases.append((f"counts{k}", "".join(bad), False))
+    for k in range(10):  # marker names: fewer or more than the columns hold
+        bad = list(lines)
+        names = bad[9].rstrip("\n").split("\t")
+        bad[9] = "\t".join(names[:-1 - k % 3] if k % 2 else names + ["Extra"] * (1 + k % 3)) + "\n"
+        cases.append((f"names{k}", "".join(bad), True))
+    dup = list(lines)
+    dup[9] = dup[9].replace(base.names[1], base.names[0], 1)
+    cases.append(("duplicate-names", "".join(dup), False))
+    cases.append(("no-names", "".join(lines[:9] + lines[10:]), True))
+    cases.append(("million-names", "".join(lines[:9]) + "MARKER_NAMES" + "\tM" * 1_000_000 + "\n", True))
+    cases.append(("no-rows", "".join(lines[:12]), True))
+    return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
 
 
 def bvh_corpus():
@@ -370,6 +422,11 @@ def test_csv_corpus(tmp_path):
 
 def test_trc_corpus(tmp_path):
     outcomes = run_corpus(tmp_path, ".trc", trc_corpus())
+    assert outcomes.count("error") >= 60
+
+
+def test_qtm_corpus(tmp_path):
+    outcomes = run_corpus(tmp_path, ".tsv", qtm_corpus())
     assert outcomes.count("error") >= 60
 
 

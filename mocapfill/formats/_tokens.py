@@ -1,8 +1,13 @@
-"""Text cells to numbers, shared by the CSV and BVH readers, without numpy string arrays (whose
-fixed width would turn one long garbage cell into a huge allocation)."""
+"""Text-table machinery shared by the CSV, TRC, QTM and BVH readers and writers: cells to numbers
+without numpy string arrays (whose fixed width would turn one long garbage cell into a huge
+allocation), the file's lines, and the write-back that replaces only the changed cells."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
+
+from ..errors import InputError
 
 MISSING_TOKENS = frozenset({"", "nan"})
 
@@ -26,3 +31,74 @@ def parse_cells(rows: list[list[str]]) -> tuple[np.ndarray, tuple[int, int] | No
                     return out, (r, c)
     out[~np.isfinite(out)] = np.nan
     return out, None
+
+
+def tab_cells(line: str) -> list[str]:
+    """A tab-separated line's cells as written (its line ending dropped)."""
+    return line.rstrip("\r\n").split("\t")
+
+
+def tab_table(path: Path, lines: list[str], rows_at: list[int], width: int, expected: str):
+    """The tab-separated data rows at `rows_at`: their cells as written, and [rows, width] numbers
+    (NaN where missing). A row with fewer cells than `width`, or anything but padding past it, is
+    refused, as is a cell that is not a number: a file cut in the middle of a row must not read
+    as markers gone missing. `expected` says where the width comes from, for the message."""
+    raw_cells, cells = [], []
+    for i in rows_at:
+        row = tab_cells(lines[i])
+        if len(row) < width or any(c.strip() for c in row[width:]):
+            raise InputError(path, f"line {i + 1} has {len(row)} cells where {expected} {width}")
+        raw_cells.append(row)
+        cells.append([c.strip() for c in row[:width]])
+    numbers, bad = parse_cells(cells)
+    if bad is not None:
+        r, c = bad
+        raise InputError(path, f"line {rows_at[r] + 1}, column {c + 1}: {cells[r][c][:40]!r} is not a number")
+    return raw_cells, numbers
+
+
+def starts_with(path: Path, signature: str) -> bool:
+    """Whether the file's first bytes (after a UTF-8 BOM) are `signature`."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(len(signature) + 3)
+    except OSError:
+        return False
+    return head.lstrip(b"\xef\xbb\xbf").startswith(signature.encode())
+
+
+def text_lines(path: Path, what: str) -> list[str]:
+    """The file's lines with their endings, as UTF-8 text; one InputError otherwise."""
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"is not UTF-8 text (byte {exc.start})") from None
+    if "\x00" in text:
+        raise InputError(path, f"contains NUL bytes: a binary file, not {what}")
+    return text.splitlines(keepends=True)
+
+
+def format_number(value: float) -> str:
+    """Six decimals, trailing zeros trimmed: below any capture system's resolution."""
+    text = f"{value:.6f}".rstrip("0").rstrip(".")
+    return "0" if text in ("-0", "") else text
+
+
+def encode_cells(recording, delimiter: str, leading: int, removed: str) -> bytes:
+    """The source's lines with only the changed cells of `recording` replaced (filled values with
+    six decimals, values made missing by `removed`); the source must hold `lines`, `rows_at` and
+    `raw_cells` (each data row's cells as read), data starting `leading` cells in."""
+    src = recording.source
+    new, old = recording.values, recording.original
+    changed = ~(np.isnan(new) & np.isnan(old)) & ~(new == old)
+    rows = {}
+    for r, c in zip(*np.nonzero(changed)):
+        row = rows.setdefault(r, list(src["raw_cells"][r]))
+        row[leading + c] = removed if np.isnan(new[r, c]) else format_number(new[r, c])
+    lines = list(src["lines"])
+    for r, row in rows.items():
+        i = src["rows_at"][r]
+        ending = lines[i][len(lines[i].rstrip("\r\n")):]
+        lines[i] = delimiter.join(row) + ending
+    return "".join(lines).encode("utf-8")

@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import InputError
 from ..recording import Recording
 from ._tokens import parse_cells
-from .csv import format_number
+from ._tokens import format_number
 
 _CHANNEL = re.compile(r"^[XYZ](position|rotation)$", re.IGNORECASE)
 

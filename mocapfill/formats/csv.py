@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import MISSING_TOKENS, parse_cells
+from ._tokens import MISSING_TOKENS, encode_cells, parse_cells, text_lines
 
 _AXIS = re.compile(r"^(.*?)[\s_:.\-]*([XYZxyz])$")
 _LEADING = re.compile(r"^\s*(#?\s*frames?#?|time|t|sample|samples|sub\s*frame|timestamp|seconds?|time\s*\(s\))\s*$",
@@ -43,14 +43,7 @@ def _split(line: str, delimiter: str) -> list[str]:
 
 
 def read(path: Path, rate=None) -> Recording:
-    raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(path, f"is not UTF-8 text (byte {exc.start})") from None
-    if "\x00" in text:
-        raise InputError(path, "contains NUL bytes: a binary file, not CSV")
-    lines = text.splitlines(keepends=True)
+    lines = text_lines(path, "CSV")
     content = [i for i, line in enumerate(lines) if line.strip()]
     if not content:
         raise InputError(path, "holds no rows")
@@ -172,27 +165,9 @@ def _labels(header: list[str] | None, n_markers: int, path=None, first_column: i
     return labels
 
 
-def format_number(value: float) -> str:
-    """Six decimals, trailing zeros trimmed: below any capture system's resolution."""
-    text = f"{value:.6f}".rstrip("0").rstrip(".")
-    return "0" if text in ("-0", "") else text
-
-
 def encode(recording: Recording) -> bytes:
     """The file's bytes with only the changed cells replaced."""
     src = recording.source
     if not isinstance(src, dict) or "raw_cells" not in src:
         raise InputError(recording.path, "a CSV file can only be written from a recording read from CSV")
-    lead = src["leading"]
-    new, old = recording.values, recording.original
-    changed = ~(np.isnan(new) & np.isnan(old)) & ~(new == old)
-    rows = {}
-    for r, c in zip(*np.nonzero(changed)):
-        row = rows.setdefault(r, list(src["raw_cells"][r]))
-        row[lead + c] = "NaN" if np.isnan(new[r, c]) else format_number(new[r, c])
-    lines = list(src["lines"])
-    for r, row in rows.items():
-        i = src["rows_at"][r]
-        ending = lines[i][len(lines[i].rstrip("\r\n")):]
-        lines[i] = src["delimiter"].join(row) + ending
-    return "".join(lines).encode("utf-8")
+    return encode_cells(recording, src["delimiter"], src["leading"], "NaN")

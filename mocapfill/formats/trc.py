@@ -25,8 +25,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import parse_cells
-from .csv import format_number
+from ._tokens import encode_cells, starts_with, tab_cells, tab_table, text_lines
 
 MAX_COLUMNS = 100_000
 SIGNATURE = "PathFileType"
@@ -34,34 +33,18 @@ SIGNATURE = "PathFileType"
 
 def looks_like_trc(path: Path) -> bool:
     """Whether the file's first line is a TRC's PathFileType line."""
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(64)
-    except OSError:
-        return False
-    return head.lstrip(b"\xef\xbb\xbf").startswith(SIGNATURE.encode())
-
-
-def _cells(line: str) -> list[str]:
-    return line.rstrip("\r\n").split("\t")
+    return starts_with(path, SIGNATURE)
 
 
 def read(path: Path, rate=None) -> Recording:
-    raw = path.read_bytes()
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise InputError(path, f"is not UTF-8 text (byte {exc.start})") from None
-    if "\x00" in text:
-        raise InputError(path, "contains NUL bytes: a binary file, not TRC")
-    lines = text.splitlines(keepends=True)
+    lines = text_lines(path, "TRC")
     if len(lines) < 5 or not lines[0].startswith(SIGNATURE):
         raise InputError(path, "is not a TRC file: it needs the PathFileType line, the header keys and values, "
                                "the marker names and the X1/Y1/Z1 line")
     keys = [c.strip() for c in lines[1].split() if c.strip()]
     values = [c.strip() for c in lines[2].split() if c.strip()]
     header = dict(zip(keys, values))
-    names_row, axes_row = _cells(lines[3]), _cells(lines[4])
+    names_row, axes_row = tab_cells(lines[3]), tab_cells(lines[4])
     if len(names_row) >= MAX_COLUMNS or len(axes_row) >= MAX_COLUMNS:
         raise InputError(path, f"has more than {MAX_COLUMNS} columns; no motion-capture export does")
     if [c.strip().lower() for c in names_row[:2]] != ["frame#", "time"]:
@@ -93,19 +76,7 @@ def read(path: Path, rate=None) -> Recording:
     if not rows_at:
         raise InputError(path, "has a header but no data rows")
     width = 2 + 3 * n
-    raw_cells, cells = [], []
-    for i in rows_at:
-        row = _cells(lines[i])
-        # a row that stops early is refused like one with numbers too many: a file cut in the
-        # middle of a row must not read as markers gone missing (padding past the width is fine)
-        if len(row) < width or any(c.strip() for c in row[width:]):
-            raise InputError(path, f"line {i + 1} has {len(row)} cells where the header names {width}")
-        raw_cells.append(row)
-        cells.append([c.strip() for c in row[:width]])
-    numbers, bad = parse_cells(cells)
-    if bad is not None:
-        r, c = bad
-        raise InputError(path, f"line {rows_at[r] + 1}, column {c + 1}: {cells[r][c][:40]!r} is not a number")
+    raw_cells, numbers = tab_table(path, lines, rows_at, width, "the header names")
     data = numbers[:, 2:]
     notes = []
     try:
@@ -134,15 +105,4 @@ def encode(recording: Recording) -> bytes:
     src = recording.source
     if not isinstance(src, dict) or "raw_cells" not in src or "header_notes" not in src:
         raise InputError(recording.path, "a TRC file can only be written from a recording read from TRC")
-    new, old = recording.values, recording.original
-    changed = ~(np.isnan(new) & np.isnan(old)) & ~(new == old)
-    rows = {}
-    for r, c in zip(*np.nonzero(changed)):
-        row = rows.setdefault(r, list(src["raw_cells"][r]))
-        row[2 + c] = "" if np.isnan(new[r, c]) else format_number(new[r, c])
-    lines = list(src["lines"])
-    for r, row in rows.items():
-        i = src["rows_at"][r]
-        ending = lines[i][len(lines[i].rstrip("\r\n")):]
-        lines[i] = "\t".join(row) + ending
-    return "".join(lines).encode("utf-8")
+    return encode_cells(recording, "\t", 2, "")
