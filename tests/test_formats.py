@@ -435,3 +435,37 @@ def test_qtm_tsv_reads_the_shared_export_and_a_newer_layout(tmp_path):
     changed = [k for k, (a, b) in enumerate(zip(source, back)) if a != b]
     assert len(back) == len(source) and changed == [12 + f for f in range(50, 90)]  # only the gap rows
     np.testing.assert_allclose(formats.read(tmp_path / "filled.txt").values, filled)
+
+
+def test_nexus_csv_reads_trajectories_and_keeps_every_other_block(tmp_path):
+    from conftest import shared
+    src = shared("formats/vicon-csv/pyomeca_markers.csv")
+    rec = formats.read(src)
+    assert (rec.format, rec.frames, len(rec.names), rec.rate, rec.units) == ("nexus", 580, 51, 100.0, "mm")
+    assert rec.labels[0] == "boite:gauche_ext" and rec.labels[8] == "Daphnee:ASISr"
+    assert int(np.isnan(rec.values).reshape(580, 51, 3).any(axis=2).sum()) == 305  # as the data README says
+    formats.write(rec, tmp_path / "same.csv")
+    assert (tmp_path / "same.csv").read_bytes() == src.read_bytes()
+    # a Devices block before and the Model Outputs block of another export after: both stay as
+    # they are, only the trajectory gaps change
+    devices = "Devices\r\n1000\r\n,,Force Plate 1 - Force\r\nFrame,Sub Frame,Fx\r\n,,N\r\n1,0,1.5\r\n\r\n"
+    outputs = shared("formats/vicon-csv/pycgm_Movement_trial.csv").read_text().splitlines()[:8]
+    path = tmp_path / "blocks.csv"
+    path.write_bytes(devices.encode() + src.read_bytes() + ("\r\n".join(outputs) + "\r\n").encode())
+    rec = formats.read(path)
+    assert rec.frames == 580 and rec.source["other_blocks"] == ["Devices", "Model Outputs"]
+    filled = np.where(np.isnan(rec.values), 5.5, rec.values)
+    formats.write(rec.with_values(filled), tmp_path / "filled.csv")
+    before, after = path.read_bytes().split(b"\r\n"), (tmp_path / "filled.csv").read_bytes().split(b"\r\n")
+    rows = {rec.source["rows_at"][r] for r in np.flatnonzero(np.isnan(rec.values).any(axis=1))}  # lines with a gap
+    assert len(before) == len(after) and all((a == b) != (k in rows) for k, (a, b) in enumerate(zip(before, after)))
+    np.testing.assert_allclose(formats.read(tmp_path / "filled.csv").values, filled)
+
+
+def test_nexus_files_without_markers_say_what_they_hold(tmp_path):
+    from conftest import run_cli, shared
+    r = run_cli("info", shared("formats/vicon-csv/pycgm_Movement_trial.csv"))
+    assert r.returncode == 2 and "looks like a Vicon Nexus CSV export, but has no Trajectories block: it holds " \
+        "Model Outputs only" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    r = run_cli("info", shared("formats/vicon-csv/pycgm_Sample_Static.csv"))
+    assert r.returncode == 2 and "legacy Vicon ASCII export" in r.stderr

@@ -249,6 +249,53 @@ def qtm_corpus():
     return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
 
 
+def nexus_corpus():
+    rng = np.random.default_rng(19)
+    text = fixture("nexus_40.csv").read_bytes().decode().replace("\r\n", "\n")
+    lines = text.splitlines(keepends=True)
+    cases = []
+    for k in range(5):  # truncation at every header line (and within it)
+        for cut in (0, len(lines[k]) // 2):
+            cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True))
+    for k in range(30):  # ragged rows
+        bad = list(lines)
+        i = int(rng.integers(5, len(bad)))
+        cells = bad[i].rstrip("\n").split(",")
+        cells = cells + ["1.0"] * int(rng.integers(1, 4)) if k % 2 else cells[: int(rng.integers(1, len(cells) - 1))]
+        bad[i] = ",".join(cells) + "\n"
+        cases.append((f"ragged{k}", "".join(bad), True))
+    for k in range(30):  # text in numeric cells
+        bad = list(lines)
+        i = int(rng.integers(5, len(bad)))
+        cells = bad[i].rstrip("\n").split(",")
+        cells[int(rng.integers(2, 150))] = ["abc", "1.2.3", "--", "0x1F", "1e", "NaNa"][k % 6]
+        bad[i] = ",".join(cells) + "\n"
+        cases.append((f"text{k}", "".join(bad), True))
+    for k in range(30):  # the rate, the X/Y/Z row, a name on a Y or Z column
+        bad = list(lines)
+        if k % 3 == 0:
+            bad[1] = ["abc", "", "-5", "0"][k % 4] + bad[1][3:]
+        elif k % 3 == 1:
+            cells = bad[3].rstrip("\n").split(",")
+            cells[int(rng.integers(2, 150))] = "Q"
+            bad[3] = ",".join(cells) + "\n"
+        else:
+            cells = bad[2].rstrip("\n").split(",")
+            cells[3 + 3 * int(rng.integers(0, 40))] = "Stray"
+            bad[2] = ",".join(cells) + "\n"
+        cases.append((f"header{k}", "".join(bad), k % 3 != 0 or k % 4 in (0, 1)))
+    for block in ("Devices", "Joints", "Model Outputs", "Segments"):  # no Trajectories block
+        cases.append((f"only-{block}", block + "".join(lines[0][12:]) + "".join(lines[1:]), True))
+    cases.append(("legacy", "Title\nTRAJECTORIES\n100,Hz\nField #,LASI\n1,2,3,4\n", True))
+    cases.append(("million-columns", "Trajectories\n100\n" + ",M" * 1_000_000 + "\n", True))
+    cases.append(("no-rows", "".join(lines[:5]), True))
+    cases.append(("blank-then-rows", "".join(lines[:5]) + "\n" + "".join(lines[5:]), True))
+    dup = list(lines)
+    dup[2] = dup[2].replace("gauche_int", "gauche_ext", 1)
+    cases.append(("duplicate-names", "".join(dup), False))
+    return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
+
+
 def bvh_corpus():
     rng = np.random.default_rng(11)
     text = fixture("mocapbank_120.bvh").read_text()
@@ -427,6 +474,11 @@ def test_trc_corpus(tmp_path):
 
 def test_qtm_corpus(tmp_path):
     outcomes = run_corpus(tmp_path, ".tsv", qtm_corpus())
+    assert outcomes.count("error") >= 60
+
+
+def test_nexus_corpus(tmp_path):
+    outcomes = run_corpus(tmp_path, ".csv", nexus_corpus())
     assert outcomes.count("error") >= 60
 
 

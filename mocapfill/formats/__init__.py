@@ -22,24 +22,24 @@ SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".txt": "csv", ".tsv": "csv", ".bvh": 
 def format_of(path) -> str:
     """The format of `path`: by its suffix, and for text suffixes by its content too (a `.txt` or
     `.csv` that starts with a TRC's PathFileType line is a TRC, one that starts with NO_OF_FRAMES
-    a Qualisys QTM TSV export)."""
+    a Qualisys QTM TSV export, one whose first line names a Vicon Nexus block a Nexus CSV export)."""
     suffix = Path(path).suffix.lower()
     if suffix not in SUFFIXES:
         raise InputError(path, f"unknown file type {suffix or '(no suffix)'!r}; "
                                f"expected one of {', '.join(sorted(SUFFIXES))}")
     if SUFFIXES[suffix] == "csv":
+        from .nexus import looks_like_nexus
         from .qtm import looks_like_qtm
         from .trc import looks_like_trc
-        if looks_like_trc(Path(path)):
-            return "trc"
-        if looks_like_qtm(Path(path)):
-            return "qtm"
+        for fmt, looks in (("trc", looks_like_trc), ("qtm", looks_like_qtm), ("nexus", looks_like_nexus)):
+            if looks(Path(path)):
+                return fmt
     return SUFFIXES[suffix]
 
 
 def _module(fmt: str):
-    from . import bvh, c3d, csv, hdf5, qtm, trc
-    return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5, "trc": trc, "qtm": qtm}[fmt]
+    from . import bvh, c3d, csv, hdf5, nexus, qtm, trc
+    return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5, "trc": trc, "qtm": qtm, "nexus": nexus}[fmt]
 
 
 def read_manifest(path, required: tuple, what: str) -> list[dict]:
@@ -141,7 +141,7 @@ def write(recording: Recording, path) -> None:
     fmt = SUFFIXES.get(Path(path).suffix.lower())
     if fmt is None:
         format_of(path)  # the unknown-suffix error
-    text_formats = {"csv", "trc", "qtm"}  # one suffix family: a TRC may be named .txt
+    text_formats = {"csv", "trc", "qtm", "nexus"}  # one suffix family: a TRC may be named .txt
     if recording.format and fmt != recording.format and not {fmt, recording.format} <= text_formats:
         raise UsageError(f"{path}: cannot write a {recording.format} recording as {fmt}")
     write_bytes(path, _module(recording.format or fmt).encode(recording))

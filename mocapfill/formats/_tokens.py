@@ -38,14 +38,17 @@ def tab_cells(line: str) -> list[str]:
     return line.rstrip("\r\n").split("\t")
 
 
-def tab_table(path: Path, lines: list[str], rows_at: list[int], width: int, expected: str):
-    """The tab-separated data rows at `rows_at`: their cells as written, and [rows, width] numbers
-    (NaN where missing). A row with fewer cells than `width`, or anything but padding past it, is
-    refused, as is a cell that is not a number: a file cut in the middle of a row must not read
-    as markers gone missing. `expected` says where the width comes from, for the message."""
+def delimited_table(path: Path, lines: list[str], rows_at: list[int], width: int, expected: str,
+                    delimiter: str = "\t", max_columns: int = 100_000):
+    """The data rows at `rows_at`: their cells as written, and [rows, width] numbers (NaN where
+    missing). A row with fewer cells than `width`, or anything but padding past it, is refused,
+    as is a cell that is not a number: a file cut in the middle of a row must not read as
+    markers gone missing. `expected` says where the width comes from, for the message."""
     raw_cells, cells = [], []
     for i in rows_at:
-        row = tab_cells(lines[i])
+        row = lines[i].rstrip("\r\n").split(delimiter)
+        if len(row) > max_columns:
+            raise InputError(path, f"line {i + 1} has more than {max_columns} cells")
         if len(row) < width or any(c.strip() for c in row[width:]):
             raise InputError(path, f"line {i + 1} has {len(row)} cells where {expected} {width}")
         raw_cells.append(row)

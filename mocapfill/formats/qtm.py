@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import encode_cells, starts_with, tab_cells, tab_table, text_lines
+from ._tokens import delimited_table, encode_cells, starts_with, tab_cells, text_lines
 
 SIGNATURE = "NO_OF_FRAMES"
 MAX_COLUMNS = 100_000
@@ -76,9 +76,8 @@ def read(path: Path, rate=None) -> Recording:
         if any(c.strip() for k in rows_at for c in tab_cells(lines[k])[3 * n:3 * n + 2]):
             leading = 2
     width = leading + 3 * n
-    if max(len(tab_cells(lines[k])) for k in rows_at) > MAX_COLUMNS:
-        raise InputError(path, f"has rows of more than {MAX_COLUMNS} cells")
-    raw_cells, numbers = tab_table(path, lines, rows_at, width, "MARKER_NAMES and the columns before them make")
+    raw_cells, numbers = delimited_table(path, lines, rows_at, width, "MARKER_NAMES and the columns before them make",
+                                         max_columns=MAX_COLUMNS)
     data = numbers[:, leading:]
     xyz = data.reshape(len(data), n, 3)
     xyz[np.all(xyz == 0.0, axis=2)] = np.nan  # QTM writes an unseen marker as 0, 0, 0

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import encode_cells, starts_with, tab_cells, tab_table, text_lines
+from ._tokens import delimited_table, encode_cells, starts_with, tab_cells, text_lines
 
 MAX_COLUMNS = 100_000
 SIGNATURE = "PathFileType"
@@ -76,7 +76,7 @@ def read(path: Path, rate=None) -> Recording:
     if not rows_at:
         raise InputError(path, "has a header but no data rows")
     width = 2 + 3 * n
-    raw_cells, numbers = tab_table(path, lines, rows_at, width, "the header names")
+    raw_cells, numbers = delimited_table(path, lines, rows_at, width, "the header names")
     data = numbers[:, 2:]
     notes = []
     try:
