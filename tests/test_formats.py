@@ -469,3 +469,32 @@ def test_nexus_files_without_markers_say_what_they_hold(tmp_path):
         "Model Outputs only" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     r = run_cli("info", shared("formats/vicon-csv/pycgm_Sample_Static.csv"))
     assert r.returncode == 2 and "legacy Vicon ASCII export" in r.stderr
+
+
+@pytest.mark.parametrize("name, frames, channels, rate, units", [
+    ("opensim-core_coordinates.sto", 1350, 31, 1000.0, "rad"), ("opensim-core_subject01_walk1_ik.mot", 73, 164, 60.0, "deg")])
+def test_opensim_mot_and_sto_read_as_channels_and_repair_in_place(tmp_path, name, frames, channels, rate, units):
+    from conftest import run_cli, shared
+    from mocapfill.damage import read_truth
+    src = shared(f"formats/opensim-mot-sto/{name}")
+    rec = formats.read(src)
+    assert (rec.format, rec.kind, rec.frames, len(rec.labels), rec.units) == ("opensim", "channels", frames, channels, units)
+    assert rec.rate == pytest.approx(rate) and len(set(rec.labels)) == channels  # duplicate names made unique
+    formats.write(rec, tmp_path / name)
+    assert (tmp_path / name).read_bytes() == src.read_bytes()
+    masked, repaired = tmp_path / "masked", tmp_path / "repaired"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.2", "--unit", "channel", "--units-frac", "0.2",
+                   "--seed", "1").returncode == 0
+    assert run_cli("repair", masked / name, "-o", repaired, "--no-plots", "--no-validate").returncode == 0
+    truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
+    source, out = src.read_text().splitlines(), (repaired / name).read_text().splitlines()
+    rows = rec.source["rows_at"]
+    changed = {k for k, (a, b) in enumerate(zip(source, out)) if a != b}
+    assert len(source) == len(out) and changed == {rows[r] for r in np.flatnonzero(removed.any(axis=1))}
+    filled = formats.read(repaired / name).values
+    assert not np.isnan(filled[removed]).any()
+    # the channels' PCHIP fills are no worse than the straight line across each gap
+    damaged = np.where(removed, np.nan, truth)
+    frames_ = np.arange(len(truth))
+    line = np.column_stack([np.interp(frames_, frames_[~np.isnan(c)], c[~np.isnan(c)]) for c in damaged.T])
+    assert np.sqrt(np.mean((filled - truth)[removed] ** 2)) <= 1.1 * np.sqrt(np.mean((line - truth)[removed] ** 2))

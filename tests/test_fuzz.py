@@ -159,6 +159,23 @@ def text_mutations(text: str, rng) -> list:
                     ("nul", text.encode()[:middle] + b"\x00" + text.encode()[middle:], True)]
 
 
+def row_mutations(lines: list[str], first_row: int, delimiter: str, rng, first_number: int = 0) -> list:
+    """30 ragged data rows (cells too many, or a row that stops early) and 30 rows with text in a
+    numeric cell (from column `first_number` on), among the data rows from `first_row`: all refused."""
+    cases = []
+    for k in range(60):
+        bad = list(lines)
+        i = int(rng.integers(first_row, len(bad)))
+        cells = bad[i].rstrip("\n").split(delimiter)
+        if k < 30:
+            cells = cells + ["1.0"] * int(rng.integers(1, 4)) if k % 2 else cells[: int(rng.integers(1, len(cells) - 1))]
+        else:
+            cells[int(rng.integers(first_number, len(cells)))] = ["abc", "1.2.3", "--", "0x1F", "1e", "NaNa"][k % 6]
+        bad[i] = delimiter.join(cells) + "\n"
+        cases.append((f"{'ragged' if k < 30 else 'text'}{k}", "".join(bad), True))
+    return cases
+
+
 def trc_corpus():
     rng = np.random.default_rng(13)
     text = fixture("walk_40.trc").read_text()
@@ -167,22 +184,7 @@ def trc_corpus():
     for k in range(6):  # truncation at every header line (and within it)
         for cut in (0, 1, len(lines[k]) // 2):
             cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True))
-    for k in range(30):  # ragged rows: numbers too many, or a row that stops early
-        bad = list(lines)
-        i = int(rng.integers(6, len(bad)))
-        cells = bad[i].rstrip("\n").split("\t")
-        if k % 2:
-            bad[i] = "\t".join(cells + ["1.0"] * int(rng.integers(1, 5))) + "\n"
-        else:
-            bad[i] = "\t".join(cells[: int(rng.integers(2, len(cells) - 1))]) + "\n"
-        cases.append((f"ragged{k}", "".join(bad), True))
-    for k in range(30):  # text in numeric cells
-        bad = list(lines)
-        i = int(rng.integers(6, len(bad)))
-        cells = bad[i].rstrip("\n").split("\t")
-        cells[int(rng.integers(2, len(cells)))] = ["abc", "1.2.3", "--", "0x1F", "1e", "NaNa"][k % 6]
-        bad[i] = "\t".join(cells) + "\n"
-        cases.append((f"text{k}", "".join(bad), True))
+    cases += row_mutations(lines, 6, "\t", rng, first_number=2)
     for k in range(20):  # wrong header counts: read what is there
         bad = list(lines)
         values = bad[2].split("\t")
@@ -216,20 +218,7 @@ def qtm_corpus():
     for k in range(12):  # truncation at every header line (and within it)
         for cut in (0, len(lines[k]) // 2):
             cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], k <= 9))
-    for k in range(30):  # ragged rows
-        bad = list(lines)
-        i = int(rng.integers(12, len(bad)))
-        cells = bad[i].rstrip("\n").split("\t")
-        cells = cells + ["1.0"] * int(rng.integers(1, 4)) if k % 2 else cells[: int(rng.integers(1, len(cells) - 1))]
-        bad[i] = "\t".join(cells) + "\n"
-        cases.append((f"ragged{k}", "".join(bad), True))
-    for k in range(30):  # text in numeric cells
-        bad = list(lines)
-        i = int(rng.integers(12, len(bad)))
-        cells = bad[i].rstrip("\n").split("\t")
-        cells[int(rng.integers(2, len(cells)))] = ["abc", "1.2.3", "--", "0x1F", "1e", "NaNa"][k % 6]
-        bad[i] = "\t".join(cells) + "\n"
-        cases.append((f"text{k}", "".join(bad), True))
+    cases += row_mutations(lines, 12, "\t", rng, first_number=2)
     for k in range(20):  # wrong counts in the header: read what is there
         bad = list(lines)
         bad[0] = f"NO_OF_FRAMES\t{int(rng.integers(0, 10**7))}\n"
@@ -257,20 +246,7 @@ def nexus_corpus():
     for k in range(5):  # truncation at every header line (and within it)
         for cut in (0, len(lines[k]) // 2):
             cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True))
-    for k in range(30):  # ragged rows
-        bad = list(lines)
-        i = int(rng.integers(5, len(bad)))
-        cells = bad[i].rstrip("\n").split(",")
-        cells = cells + ["1.0"] * int(rng.integers(1, 4)) if k % 2 else cells[: int(rng.integers(1, len(cells) - 1))]
-        bad[i] = ",".join(cells) + "\n"
-        cases.append((f"ragged{k}", "".join(bad), True))
-    for k in range(30):  # text in numeric cells
-        bad = list(lines)
-        i = int(rng.integers(5, len(bad)))
-        cells = bad[i].rstrip("\n").split(",")
-        cells[int(rng.integers(2, 150))] = ["abc", "1.2.3", "--", "0x1F", "1e", "NaNa"][k % 6]
-        bad[i] = ",".join(cells) + "\n"
-        cases.append((f"text{k}", "".join(bad), True))
+    cases += row_mutations(lines, 5, ",", rng, first_number=2)
     for k in range(30):  # the rate, the X/Y/Z row, a name on a Y or Z column
         bad = list(lines)
         if k % 3 == 0:
@@ -293,6 +269,31 @@ def nexus_corpus():
     dup = list(lines)
     dup[2] = dup[2].replace("gauche_int", "gauche_ext", 1)
     cases.append(("duplicate-names", "".join(dup), False))
+    return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
+
+
+def opensim_corpus():
+    rng = np.random.default_rng(23)
+    text = fixture("coordinates_40.sto").read_text()
+    lines = text.splitlines(keepends=True)
+    end = next(i for i, line in enumerate(lines) if line.strip() == "endheader")
+    cases = []
+    for k in range(end + 2):  # truncation at every header line (and within it)
+        for cut in (0, len(lines[k]) // 2):
+            cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True))
+    cases += row_mutations(lines, end + 2, "\t", rng, first_number=0)
+    for k in range(24):  # wrong header counts: read what is there
+        bad = list(lines)
+        bad[2] = f"nColumns={int(rng.integers(0, 10**6))}\n"
+        bad[3] = f"nRows={['x', '-1', '1e9', '7'][k % 4]}\n"
+        cases.append((f"counts{k}", "".join(bad), False))
+    labels = lines[end + 1]
+    cases.append(("no-time-column", "".join(lines[:end + 1]) + labels.replace("time", "t1me", 1) + "".join(lines[end + 2:]), True))
+    cases.append(("duplicate-labels", "".join(lines[:end + 1]) + labels.replace("pelvis_list", "pelvis_tilt", 1)
+                  + "".join(lines[end + 2:]), False))
+    cases.append(("no-endheader", "".join(lines[:end] + lines[end + 1:]), True))
+    cases.append(("million-columns", "".join(lines[:end + 1]) + "time" + "\tc" * 1_000_000 + "\n0\n", True))
+    cases.append(("time-backwards", "".join(lines[:end + 2]) + "".join(reversed(lines[end + 2:])), False))
     return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
 
 
@@ -482,6 +483,11 @@ def test_nexus_corpus(tmp_path):
     assert outcomes.count("error") >= 60
 
 
+def test_opensim_corpus(tmp_path):
+    outcomes = run_corpus(tmp_path, ".sto", opensim_corpus())
+    assert outcomes.count("error") >= 60
+
+
 def test_bvh_corpus(tmp_path):
     outcomes = run_corpus(tmp_path, ".bvh", bvh_corpus())
     assert outcomes.count("error") >= 150
@@ -504,7 +510,8 @@ def _mutations(base: bytes):
 
 
 @pytest.mark.parametrize("name, suffix", [("hdm_mm_200.c3d", ".c3d"), ("gait-header.csv", ".csv"),
-                                          ("mocapbank_120.bvh", ".bvh")])
+                                          ("mocapbank_120.bvh", ".bvh"), ("walk_40.trc", ".trc"),
+                                          ("nexus_40.csv", ".csv"), ("coordinates_40.sto", ".sto")])
 def test_hypothesis_mutations(tmp_path, name, suffix):
     base = fixture(name).read_bytes()
 
@@ -537,7 +544,7 @@ def test_hypothesis_hdf5(tmp_path):
 @FUZZ
 @given(data=st.binary(max_size=3000))
 def test_hypothesis_random_bytes_every_reader(tmp_path, data):
-    for suffix in (".c3d", ".csv", ".bvh", ".h5"):
+    for suffix in (".c3d", ".csv", ".bvh", ".h5", ".trc", ".sto"):
         path = tmp_path / f"random{suffix}"
         path.write_bytes(data)
         check_case(path, must_fail=False)

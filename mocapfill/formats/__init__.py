@@ -16,7 +16,7 @@ from ..errors import InputError, OutputError, UsageError
 from ..recording import Recording
 
 SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".txt": "csv", ".tsv": "csv", ".bvh": "bvh",
-            ".h5": "hdf5", ".hdf5": "hdf5", ".trc": "trc"}
+            ".h5": "hdf5", ".hdf5": "hdf5", ".trc": "trc", ".mot": "opensim", ".sto": "opensim"}
 
 
 def format_of(path) -> str:
@@ -38,8 +38,9 @@ def format_of(path) -> str:
 
 
 def _module(fmt: str):
-    from . import bvh, c3d, csv, hdf5, nexus, qtm, trc
-    return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5, "trc": trc, "qtm": qtm, "nexus": nexus}[fmt]
+    from . import bvh, c3d, csv, hdf5, nexus, opensim, qtm, trc
+    return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5, "trc": trc, "qtm": qtm, "nexus": nexus,
+            "opensim": opensim}[fmt]
 
 
 def read_manifest(path, required: tuple, what: str) -> list[dict]:

@@ -1,0 +1,87 @@
+"""OpenSim motion and storage files (`.mot`, `.sto`): a header ending in `endheader` (the OpenSim
+keys `nRows=`, `nColumns=`, `inDegrees=`, `version=`, or the old SIMM header's `datacolumns`,
+`datarows`, `range`), then a tab-separated column-label line starting with `time` and one row per
+time sample. Every column but time is a channel (joint coordinates in degrees or radians as
+`inDegrees` says, translations, forces, marker positions): the recording's kind is `channels`,
+so `local` fills each with a PCHIP spline. Duplicate column names get a suffix (`.2`); the counts
+are what the file holds (`info` notes an `nColumns`/`nRows` that disagrees); the rate comes from
+the time column. Missing: an empty cell or `NaN`.
+
+Writing keeps every header line and observed cell byte for byte and replaces only the cells that
+changed; a value `mask` removes becomes `NaN` (the token OpenSim itself reads as missing).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..recording import Recording
+from ._tokens import delimited_table, encode_cells, tab_cells, text_lines
+
+MAX_COLUMNS = 100_000
+
+
+def read(path: Path, rate=None) -> Recording:
+    lines = text_lines(path, "an OpenSim .mot/.sto file")
+    end = next((i for i, line in enumerate(lines[:1000]) if line.strip().lower() == "endheader"), None)
+    if end is None:
+        raise InputError(path, "is not an OpenSim .mot/.sto file: no 'endheader' line in its first 1000 lines")
+    header = {}
+    for line in lines[:end]:
+        key, sep, value = line.strip().partition("=")
+        if sep:
+            header[key.strip()] = value.strip()
+        else:
+            parts = line.split()
+            if len(parts) >= 2:
+                header.setdefault(parts[0], parts[1])
+    at = end + 1
+    while at < len(lines) and not lines[at].strip():
+        at += 1
+    if at >= len(lines):
+        raise InputError(path, "has a header but no column labels")
+    columns = [c.strip() for c in tab_cells(lines[at])]
+    while columns and columns[-1] == "":
+        columns.pop()
+    if len(columns) >= MAX_COLUMNS:
+        raise InputError(path, f"has more than {MAX_COLUMNS} columns; no OpenSim file does")
+    if not columns or columns[0].lower() != "time" or len(columns) < 2:
+        raise InputError(path, f"line {at + 1} should be the column labels, starting with time")
+    rows_at = [k for k in range(at + 1, len(lines)) if lines[k].strip()]
+    if not rows_at:
+        raise InputError(path, "has column labels but no rows")
+    raw_cells, numbers = delimited_table(path, lines, rows_at, len(columns), "the column labels name",
+                                         max_columns=MAX_COLUMNS)
+    labels = columns[1:]
+    seen = {}
+    for k, label in enumerate(labels):
+        if label in seen:
+            labels[k] = f"{label}.{k + 2}"
+        seen[label] = k
+    notes = []
+    for key, count in (("nColumns", len(columns)), ("datacolumns", len(columns)), ("nRows", len(rows_at)),
+                       ("datarows", len(rows_at))):
+        try:
+            if key in header and int(float(header[key])) != count:
+                notes.append(f"the header says {key} {header[key]}; the file holds {count}")
+        except ValueError:
+            notes.append(f"the header's {key} {header[key]!r} is not a number")
+    # the rate over the whole time column: its values are often printed to a few decimals (a
+    # 60-Hz .mot steps 0.017, 0.016, ...: one step would say 58.8 Hz)
+    time = numbers[:, 0][np.isfinite(numbers[:, 0])]
+    span = time[-1] - time[0] if time.size > 1 else 0.0
+    file_rate = float((time.size - 1) / span) if span > 0 and np.all(np.diff(time) > 0) else rate
+    degrees = header.get("inDegrees", "yes").lower()
+    units = "deg" if degrees == "yes" else "rad" if degrees == "no" else ""
+    source = {"lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "header_notes": notes, "opensim": True}
+    return Recording(numbers[:, 1:], labels, file_rate, units, "channels", source=source)
+
+
+def encode(recording: Recording) -> bytes:
+    """The file's bytes with only the changed cells replaced."""
+    src = recording.source
+    if not isinstance(src, dict) or not src.get("opensim"):
+        raise InputError(recording.path, "an OpenSim file can only be written from a recording read from one")
+    return encode_cells(recording, "\t", 1, "NaN")
