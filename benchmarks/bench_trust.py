@@ -72,7 +72,8 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         real = Path(args.real)
-        original = formats.read(real).values
+        source = formats.read(real)
+        original = source.values
         filled, sd = repair(real, tmp / "real", args.method, args.param)
         ratios = seam_ratios(original, filled)
         pairs = rigid_pair_errors(original, filled)
@@ -110,7 +111,7 @@ def main():
         say()
         say("| missing marker | partner | distance (mm) | pair-frames | median error (mm) | impossible with k | share |")
         say("|---|---|---:|---:|---:|---|---:|")
-        names = formats.read(real).names
+        names = source.names
         by_pair = rigid_pair_errors(original, filled, by_pair=True)
         rigid = {(i, j): d for i, j, d in by_pair} | {(j, i): d for i, j, d in by_pair}
         seen = ~np.isnan(original.reshape(len(original), -1, 3)).any(axis=2)

@@ -92,28 +92,38 @@ def rigid_pairs_seen(original: np.ndarray, tolerance: float = 3.0, min_frames: i
     return pairs
 
 
+def _pair_errors(filled: np.ndarray, missing: np.ndarray, pairs) -> dict[tuple[int, int, float], dict]:
+    """For each pair (i, j, distance), where one of the two is `missing` [frames, M] and both have
+    values in `filled`: the error of their distance, per gap-length bin (of the longer gap)."""
+    F = len(filled)
+    Q = filled.reshape(F, -1, 3)
+    lengths = gap_lengths(missing, [np.array([m]) for m in range(missing.shape[1])])
+    out = {}
+    for i, j, ref in pairs:
+        one = (missing[:, i] | missing[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
+        if not one.any():
+            continue
+        err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - ref)
+        out[(i, j, ref)] = {label: err[mask] for label, mask in bin_of(np.maximum(lengths[one, i], lengths[one, j]))
+                            if mask.any()}
+    return out
+
+
+def _pooled(by_pair: dict) -> dict[str, list[float]]:
+    errors = {label: [] for label, _, _ in GAP_BINS}
+    for bins in by_pair.values():
+        for label, err in bins.items():
+            errors[label] += err.tolist()
+    return errors
+
+
 def rigid_pair_errors(original: np.ndarray, filled: np.ndarray, tolerance: float = 3.0,
                       by_pair: bool = False) -> dict:
     """Distance errors of rigid pairs (rigid_pairs_seen) where one marker is filled, per
     gap-length bin; with `by_pair`, per (i, j, distance) and bin instead."""
-    F = len(original)
-    P, Q = original.reshape(F, -1, 3), filled.reshape(F, -1, 3)
-    seen = ~np.isnan(P).any(axis=2)
-    M = P.shape[1]
-    lengths = gap_lengths(~seen, [np.array([m]) for m in range(M)])
-    errors = {label: [] for label, _, _ in GAP_BINS}
-    pairs = {}
-    for i, j, ref in rigid_pairs_seen(original, tolerance):
-        one = (~seen[:, i] | ~seen[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
-        if not one.any():
-            continue
-        err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - ref)
-        length = np.maximum(lengths[one, i], lengths[one, j])
-        for label, mask in bin_of(length):
-            errors[label] += err[mask].tolist()
-            if by_pair and mask.any():
-                pairs.setdefault((i, j, ref), {})[label] = err[mask]
-    return pairs if by_pair else errors
+    missing = np.isnan(original.reshape(len(original), -1, 3)).any(axis=2)
+    pairs = _pair_errors(filled, missing, rigid_pairs_seen(original, tolerance))
+    return pairs if by_pair else _pooled(pairs)
 
 
 def impossible_share(original: np.ndarray, i: int, j: int, d_ij: float, k: int, d_ik: float,
@@ -137,18 +147,11 @@ def truth_rigid_pair_errors(truth: np.ndarray, removed: np.ndarray, filled: np.n
     median in 99 % of all frames) where one of them was removed, per gap-length bin (of the longer
     gap of the two). The honest shape score of a repair: rigidity known, not guessed."""
     F = len(truth)
-    T, Q = truth.reshape(F, -1, 3), filled.reshape(F, -1, 3)
-    M = T.shape[1]
-    missing = removed.reshape(F, M, 3).any(axis=2)
-    lengths = gap_lengths(missing, [np.array([m]) for m in range(M)])
-    errors = {label: [] for label, _, _ in GAP_BINS}
-    for i in range(M):
+    T = truth.reshape(F, -1, 3)
+    pairs = []
+    for i in range(T.shape[1]):
         d = np.linalg.norm(T[:, i:i + 1] - T[:, i + 1:], axis=2)  # [F, M-i-1]
         med = np.median(d, axis=0)
         rigid = (np.quantile(np.abs(d - med), 0.99, axis=0) <= tolerance) & (med > 0)
-        for j in np.flatnonzero(rigid) + i + 1:
-            one = (missing[:, i] | missing[:, j]) & ~np.isnan(Q[:, [i, j]]).any(axis=(1, 2))
-            err = np.abs(np.linalg.norm(Q[one, i] - Q[one, j], axis=1) - med[j - i - 1])
-            for label, mask in bin_of(np.maximum(lengths[one, i], lengths[one, j])):
-                errors[label] += err[mask].tolist()
-    return errors
+        pairs += [(i, j, med[j - i - 1]) for j in np.flatnonzero(rigid) + i + 1]
+    return _pooled(_pair_errors(filled, removed.reshape(F, -1, 3).any(axis=2), pairs))

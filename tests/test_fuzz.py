@@ -463,34 +463,12 @@ def test_c3d_corpus(tmp_path):
     assert outcomes.count("error") >= 100
 
 
-def test_csv_corpus(tmp_path):
-    outcomes = run_corpus(tmp_path, ".csv", csv_corpus())
-    assert outcomes.count("error") >= 60
-
-
-def test_trc_corpus(tmp_path):
-    outcomes = run_corpus(tmp_path, ".trc", trc_corpus())
-    assert outcomes.count("error") >= 60
-
-
-def test_qtm_corpus(tmp_path):
-    outcomes = run_corpus(tmp_path, ".tsv", qtm_corpus())
-    assert outcomes.count("error") >= 60
-
-
-def test_nexus_corpus(tmp_path):
-    outcomes = run_corpus(tmp_path, ".csv", nexus_corpus())
-    assert outcomes.count("error") >= 60
-
-
-def test_opensim_corpus(tmp_path):
-    outcomes = run_corpus(tmp_path, ".sto", opensim_corpus())
-    assert outcomes.count("error") >= 60
-
-
-def test_bvh_corpus(tmp_path):
-    outcomes = run_corpus(tmp_path, ".bvh", bvh_corpus())
-    assert outcomes.count("error") >= 150
+@pytest.mark.parametrize("suffix, corpus, refused", [
+    (".csv", csv_corpus, 60), (".trc", trc_corpus, 60), (".tsv", qtm_corpus, 60), (".csv", nexus_corpus, 60),
+    (".sto", opensim_corpus, 60), (".bvh", bvh_corpus, 150)], ids=lambda v: getattr(v, "__name__", None))
+def test_text_corpus(tmp_path, suffix, corpus, refused):
+    outcomes = run_corpus(tmp_path, suffix, corpus())
+    assert outcomes.count("error") >= refused
 
 
 def test_hdf5_corpus(tmp_path):

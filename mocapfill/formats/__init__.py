@@ -28,13 +28,15 @@ def format_of(path) -> str:
         raise InputError(path, f"unknown file type {suffix or '(no suffix)'!r}; "
                                f"expected one of {', '.join(sorted(SUFFIXES))}")
     if SUFFIXES[suffix] == "csv":
-        from .nexus import looks_like_nexus
-        from .qtm import looks_like_qtm
-        from .trc import looks_like_trc
-        for fmt, looks in (("trc", looks_like_trc), ("qtm", looks_like_qtm), ("nexus", looks_like_nexus)):
-            if looks(Path(path)):
+        for fmt in CONTENT_FORMATS:
+            if _module(fmt).looks_like(Path(path)):
                 return fmt
     return SUFFIXES[suffix]
+
+
+# formats told apart from a plain CSV by their content, in the order they are tried: each
+# module's looks_like(path) says whether a file is one
+CONTENT_FORMATS = ("trc", "qtm", "nexus")
 
 
 def _module(fmt: str):
@@ -142,7 +144,7 @@ def write(recording: Recording, path) -> None:
     fmt = SUFFIXES.get(Path(path).suffix.lower())
     if fmt is None:
         format_of(path)  # the unknown-suffix error
-    text_formats = {"csv", "trc", "qtm", "nexus"}  # one suffix family: a TRC may be named .txt
+    text_formats = {"csv", *CONTENT_FORMATS}  # one suffix family: a TRC may be named .txt
     if recording.format and fmt != recording.format and not {fmt, recording.format} <= text_formats:
         raise UsageError(f"{path}: cannot write a {recording.format} recording as {fmt}")
     write_bytes(path, _module(recording.format or fmt).encode(recording))

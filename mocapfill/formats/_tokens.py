@@ -1,4 +1,4 @@
-"""Text-table machinery shared by the CSV, TRC, QTM and BVH readers and writers: cells to numbers
+"""Text-table machinery shared by the CSV, TRC, QTM, Nexus, OpenSim and BVH readers and writers: cells to numbers
 without numpy string arrays (whose fixed width would turn one long garbage cell into a huge
 allocation), the file's lines, and the write-back that replaces only the changed cells."""
 from __future__ import annotations
@@ -33,9 +33,52 @@ def parse_cells(rows: list[list[str]]) -> tuple[np.ndarray, tuple[int, int] | No
     return out, None
 
 
-def tab_cells(line: str) -> list[str]:
-    """A tab-separated line's cells as written (its line ending dropped)."""
-    return line.rstrip("\r\n").split("\t")
+def line_cells(line: str, delimiter: str = "\t") -> list[str]:
+    """A delimited line's cells as written (its line ending dropped)."""
+    return line.rstrip("\r\n").split(delimiter)
+
+
+def trimmed(cells: list[str]) -> list[str]:
+    """Cells stripped of spaces, without the empty ones a line's padding leaves at its end."""
+    out = [c.strip() for c in cells]
+    while out and out[-1] == "":
+        out.pop()
+    return out
+
+
+def unique_labels(labels: list[str], first: int = 1) -> list[str]:
+    """Labels with each repeat renamed `label.N` (N: its position plus `first`), so that no two
+    columns or markers share a name."""
+    out, seen = list(labels), set()
+    for k, label in enumerate(labels):
+        if label in seen:
+            out[k] = f"{label}.{k + first}"
+        seen.add(label)
+    return out
+
+
+def header_count_notes(stated: list[tuple[str, str | None, int]]) -> list[str]:
+    """Notes for the header counts (key, value as written or None, count the file holds) that
+    disagree with the file, or are not numbers: the file is read as it is, the header is noted."""
+    notes = []
+    for key, value, count in stated:
+        if not value:
+            continue
+        try:
+            if int(float(value)) != count:
+                notes.append(f"the header says {key} {value}; the file holds {count}")
+        except ValueError:
+            notes.append(f"the header's {key} {value!r} is not a number")
+    return notes
+
+
+def text_source(recording, reader: str, what: str) -> dict:
+    """The source of a recording read by the text reader `reader`; one InputError otherwise (a
+    file can only be written back from the tokens it was read from)."""
+    src = recording.source
+    if not isinstance(src, dict) or src.get("reader") != reader:
+        raise InputError(recording.path, f"{what} can only be written from a recording read from one")
+    return src
 
 
 def delimited_table(path: Path, lines: list[str], rows_at: list[int], width: int, expected: str,
@@ -46,7 +89,7 @@ def delimited_table(path: Path, lines: list[str], rows_at: list[int], width: int
     markers gone missing. `expected` says where the width comes from, for the message."""
     raw_cells, cells = [], []
     for i in rows_at:
-        row = lines[i].rstrip("\r\n").split(delimiter)
+        row = line_cells(lines[i], delimiter)
         if len(row) > max_columns:
             raise InputError(path, f"line {i + 1} has more than {max_columns} cells")
         if len(row) < width or any(c.strip() for c in row[width:]):

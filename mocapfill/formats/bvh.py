@@ -14,8 +14,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import parse_cells
-from ._tokens import format_number
+from ._tokens import format_number, parse_cells
 
 _CHANNEL = re.compile(r"^[XYZ](position|rotation)$", re.IGNORECASE)
 

@@ -91,28 +91,26 @@ def _axis_points(present: set[str], name: str) -> bool:
     return last in "0123" and all(stem + c in present for c in "123") and (stem + "0" in present or stem in present)
 
 
-class _TolerantReader:
-    """c3d.Reader whose header/parameter consistency check lets the parameters win where the C3D
+def _tolerant_reader(handle):
+    """A c3d.Reader whose header/parameter consistency check lets the parameters win where the C3D
     documentation makes them authoritative (scale and rate: ezc3d always writes -1.0 in the
-    header's scale word for float data), noting the mismatch instead of refusing the file."""
+    header's scale word for float data), noting the mismatch in `header_notes` instead of
+    refusing the file."""
+    import c3d
 
-    @staticmethod
-    def make(handle):
-        import c3d
+    class Reader(c3d.Reader):
+        def _check_metadata(self):
+            header = self._header
+            self.header_notes = []
+            for field, value, name in (("scale_factor", self.point_scale, "POINT:SCALE"),
+                                       ("frame_rate", self.point_rate, "POINT:RATE")):
+                if getattr(header, field) != value:
+                    self.header_notes.append(f"the header's {field.replace('_', ' ')} ({getattr(header, field):g}) "
+                                             f"differs from {name} ({value:g}): the parameter is used")
+                    setattr(header, field, value)  # in memory only: the file is never rewritten here
+            super()._check_metadata()
 
-        class Reader(c3d.Reader):
-            def _check_metadata(self):
-                header = self._header
-                self.header_notes = []
-                for field, value, name in (("scale_factor", self.point_scale, "POINT:SCALE"),
-                                           ("frame_rate", self.point_rate, "POINT:RATE")):
-                    if getattr(header, field) != value:
-                        self.header_notes.append(f"the header's {field.replace('_', ' ')} ({getattr(header, field):g}) "
-                                                 f"differs from {name} ({value:g}): the parameter is used")
-                        setattr(header, field, value)  # in memory only: the file is never rewritten here
-                super()._check_metadata()
-
-        return Reader(handle)
+    return Reader(handle)
 
 
 def _layout(reader, path: Path) -> dict:
@@ -207,7 +205,7 @@ def read(path: Path, rate=None) -> Recording:
     with open(path, "rb") as handle, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            reader = _TolerantReader.make(handle)
+            reader = _tolerant_reader(handle)
         except Exception as exc:
             raise InputError(path, f"not a valid C3D file ({exc})") from None
         lay = _layout(reader, path)
@@ -219,7 +217,7 @@ def read(path: Path, rate=None) -> Recording:
         lay["markers"] = np.array([i for i, k in enumerate(kinds) if k == "marker"], dtype=np.int64)
         lay["model_outputs"] = kinds.count("model output")
         lay["virtual_points"] = kinds.count("virtual")
-        lay["header_notes"] = list(getattr(reader, "header_notes", []))
+        lay["header_notes"] = reader.header_notes
         if lay["markers"].size == 0:
             raise InputError(path, f"holds no marker data: its {lay['points']} points are "
                                    f"{lay['model_outputs']} model outputs and {lay['virtual_points']} virtual points")

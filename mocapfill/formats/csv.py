@@ -20,7 +20,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import MISSING_TOKENS, encode_cells, parse_cells, text_lines
+from ._tokens import MISSING_TOKENS, encode_cells, parse_cells, text_lines, text_source, unique_labels
 
 _AXIS = re.compile(r"^(.*?)[\s_:.\-]*([XYZxyz])$")
 _LEADING = re.compile(r"^\s*(#?\s*frames?#?|time|t|sample|samples|sub\s*frame|timestamp|seconds?|time\s*\(s\))\s*$",
@@ -107,7 +107,7 @@ def read(path: Path, rate=None) -> Recording:
             if is_time and steps.size and np.median(steps) > 0:
                 file_rate = float(1.0 / np.median(steps))
     use_rate = file_rate if file_rate is not None else rate
-    source = {"lines": lines, "rows_at": rows_at, "delimiter": delimiter, "raw_cells": raw_cells,
+    source = {"reader": "csv", "lines": lines, "rows_at": rows_at, "delimiter": delimiter, "raw_cells": raw_cells,
               "leading": leading, "has_header": header_tokens is not None}
     return Recording(data, labels, use_rate, "mm", "markers", source=source)
 
@@ -157,17 +157,10 @@ def _labels(header: list[str] | None, n_markers: int, path=None, first_column: i
             raise InputError(path, f"header columns {a}-{a + 2} ({', '.join(repr(t) for t in triplet)}) are not "
                                    f"one marker's X, Y and Z")
         labels.append(name)
-    seen = {}
-    for i, label in enumerate(labels):  # duplicate names would make markers indistinguishable
-        if label in seen:
-            labels[i] = f"{label}.{i + 1}"
-        seen[label] = i
-    return labels
+    return unique_labels(labels)  # duplicate names would make markers indistinguishable
 
 
 def encode(recording: Recording) -> bytes:
     """The file's bytes with only the changed cells replaced."""
-    src = recording.source
-    if not isinstance(src, dict) or "raw_cells" not in src:
-        raise InputError(recording.path, "a CSV file can only be written from a recording read from CSV")
+    src = text_source(recording, "csv", "a CSV file")
     return encode_cells(recording, src["delimiter"], src["leading"], "NaN")

@@ -25,13 +25,13 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import delimited_table, encode_cells, text_lines
+from ._tokens import delimited_table, encode_cells, line_cells, text_lines, text_source, trimmed, unique_labels
 
 BLOCKS = ("Trajectories", "Devices", "Joints", "Model Outputs", "Segments")
 MAX_COLUMNS = 100_000
 
 
-def looks_like_nexus(path: Path) -> bool:
+def looks_like(path: Path) -> bool:
     """Whether the file's first line names a Nexus CSV block (Trajectories, Devices, ...), or one
     of its first lines is the legacy Vicon ASCII export's TRAJECTORIES."""
     try:
@@ -43,13 +43,9 @@ def looks_like_nexus(path: Path) -> bool:
     return bool(firsts) and (firsts[0] in BLOCKS or "TRAJECTORIES" in firsts)
 
 
-def _cells(line: str) -> list[str]:
-    return line.rstrip("\r\n").split(",")
-
-
 def read(path: Path, rate=None) -> Recording:
     lines = text_lines(path, "a Vicon Nexus CSV export")
-    firsts = [_cells(line)[0].strip() for line in lines]
+    firsts = [line_cells(line, ",")[0].strip() for line in lines]
     if "TRAJECTORIES" in firsts[:12] and "Trajectories" not in firsts:
         raise InputError(path, "looks like a legacy Vicon ASCII export (TRAJECTORIES, Field #): this layout is "
                                "not read yet; export CSV from Nexus, or C3D")
@@ -60,19 +56,18 @@ def read(path: Path, rate=None) -> Recording:
     at = firsts.index("Trajectories")
     if at + 4 >= len(lines):
         raise InputError(path, "the Trajectories block ends before its rate, names, X/Y/Z and first data rows")
+    stated_rate = line_cells(lines[at + 1], ",")[0]
     try:
-        block_rate = float(_cells(lines[at + 1])[0])
+        block_rate = float(stated_rate)
     except ValueError:
-        raise InputError(path, f"line {at + 2}: the Trajectories block's rate {_cells(lines[at + 1])[0][:20]!r} "
+        raise InputError(path, f"line {at + 2}: the Trajectories block's rate {stated_rate[:20]!r} "
                                f"is not a number") from None
-    names_row, axes_row = _cells(lines[at + 2]), _cells(lines[at + 3])
+    names_row, axes_row = line_cells(lines[at + 2], ","), line_cells(lines[at + 3], ",")
     if max(len(names_row), len(axes_row)) >= MAX_COLUMNS:
         raise InputError(path, f"has more than {MAX_COLUMNS} columns; no Nexus export does")
-    axes = [c.strip() for c in axes_row]
+    axes = trimmed(axes_row)
     if [a.lower() for a in axes[:2]] != ["frame", "sub frame"]:
         raise InputError(path, f"line {at + 4} should start with Frame and Sub Frame, not {axes[:2]!r}")
-    while axes and axes[-1] == "":
-        axes.pop()
     coordinates = axes[2:]
     if not coordinates or len(coordinates) % 3 or any(coordinates[k:k + 3] != ["X", "Y", "Z"]
                                                       for k in range(0, len(coordinates), 3)):
@@ -86,14 +81,10 @@ def read(path: Path, rate=None) -> Recording:
         if any(c.strip() for c in names_row[cell + 1:cell + 3]):
             raise InputError(path, f"line {at + 3}, column {cell + 2}: a name where only the first of a marker's "
                                    f"X, Y, Z columns holds one")
-    seen = {}
-    for m, label in enumerate(labels):
-        if label in seen:
-            labels[m] = f"{label}.{m + 1}"
-        seen[label] = m
+    labels = unique_labels(labels)
     first = at + 4
     units = "mm"
-    unit_cells = [c.strip() for c in _cells(lines[first])]
+    unit_cells = [c.strip() for c in line_cells(lines[first], ",")]
     if first < len(lines) and not unit_cells[0] and any(unit_cells[2:width]) and \
             not any(_number(c) for c in unit_cells[2:width]):
         found = {c for c in unit_cells[2:width] if c}
@@ -103,7 +94,7 @@ def read(path: Path, rate=None) -> Recording:
         first += 1
     rows_at = []
     for k in range(first, len(lines)):
-        if not lines[k].strip().strip(",").strip() or _cells(lines[k])[0].strip() in BLOCKS:
+        if not lines[k].strip().strip(",").strip() or line_cells(lines[k], ",")[0].strip() in BLOCKS:
             break  # an empty line (or the next block) ends the block
         rows_at.append(k)
     if not rows_at:
@@ -111,7 +102,7 @@ def read(path: Path, rate=None) -> Recording:
     raw_cells, numbers = delimited_table(path, lines, rows_at, width, "the Trajectories block names", ",",
                                          MAX_COLUMNS)
     others = [name for name in dict.fromkeys(blocks) if name != "Trajectories"]
-    source = {"lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "nexus": True, "other_blocks": others}
+    source = {"reader": "nexus", "lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "other_blocks": others}
     file_rate = block_rate if np.isfinite(block_rate) and block_rate > 0 else rate
     return Recording(numbers[:, 2:], labels, file_rate, units, "markers", source=source)
 
@@ -126,7 +117,5 @@ def _number(cell: str) -> bool:
 
 def encode(recording: Recording) -> bytes:
     """The file's bytes with only the changed trajectory cells replaced."""
-    src = recording.source
-    if not isinstance(src, dict) or not src.get("nexus"):
-        raise InputError(recording.path, "a Nexus CSV file can only be written from a recording read from one")
+    text_source(recording, "nexus", "a Nexus CSV file")
     return encode_cells(recording, ",", 2, "")

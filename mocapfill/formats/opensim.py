@@ -18,7 +18,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import delimited_table, encode_cells, tab_cells, text_lines
+from ._tokens import (delimited_table, encode_cells, header_count_notes, line_cells, text_lines, text_source, trimmed,
+                      unique_labels)
 
 MAX_COLUMNS = 100_000
 
@@ -42,9 +43,7 @@ def read(path: Path, rate=None) -> Recording:
         at += 1
     if at >= len(lines):
         raise InputError(path, "has a header but no column labels")
-    columns = [c.strip() for c in tab_cells(lines[at])]
-    while columns and columns[-1] == "":
-        columns.pop()
+    columns = trimmed(line_cells(lines[at]))
     if len(columns) >= MAX_COLUMNS:
         raise InputError(path, f"has more than {MAX_COLUMNS} columns; no OpenSim file does")
     if not columns or columns[0].lower() != "time" or len(columns) < 2:
@@ -54,20 +53,9 @@ def read(path: Path, rate=None) -> Recording:
         raise InputError(path, "has column labels but no rows")
     raw_cells, numbers = delimited_table(path, lines, rows_at, len(columns), "the column labels name",
                                          max_columns=MAX_COLUMNS)
-    labels = columns[1:]
-    seen = {}
-    for k, label in enumerate(labels):
-        if label in seen:
-            labels[k] = f"{label}.{k + 2}"
-        seen[label] = k
-    notes = []
-    for key, count in (("nColumns", len(columns)), ("datacolumns", len(columns)), ("nRows", len(rows_at)),
-                       ("datarows", len(rows_at))):
-        try:
-            if key in header and int(float(header[key])) != count:
-                notes.append(f"the header says {key} {header[key]}; the file holds {count}")
-        except ValueError:
-            notes.append(f"the header's {key} {header[key]!r} is not a number")
+    labels = unique_labels(columns[1:], first=2)
+    notes = header_count_notes([(key, header.get(key), count) for key, count in (
+        ("nColumns", len(columns)), ("datacolumns", len(columns)), ("nRows", len(rows_at)), ("datarows", len(rows_at)))])
     # the rate over the whole time column: its values are often printed to a few decimals (a
     # 60-Hz .mot steps 0.017, 0.016, ...: one step would say 58.8 Hz)
     time = numbers[:, 0][np.isfinite(numbers[:, 0])]
@@ -75,13 +63,11 @@ def read(path: Path, rate=None) -> Recording:
     file_rate = float((time.size - 1) / span) if span > 0 and np.all(np.diff(time) > 0) else rate
     degrees = header.get("inDegrees", "yes").lower()
     units = "deg" if degrees == "yes" else "rad" if degrees == "no" else ""
-    source = {"lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "header_notes": notes, "opensim": True}
+    source = {"reader": "opensim", "lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "header_notes": notes}
     return Recording(numbers[:, 1:], labels, file_rate, units, "channels", source=source)
 
 
 def encode(recording: Recording) -> bytes:
     """The file's bytes with only the changed cells replaced."""
-    src = recording.source
-    if not isinstance(src, dict) or not src.get("opensim"):
-        raise InputError(recording.path, "an OpenSim file can only be written from a recording read from one")
+    text_source(recording, "opensim", "an OpenSim file")
     return encode_cells(recording, "\t", 1, "NaN")

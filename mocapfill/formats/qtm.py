@@ -30,14 +30,15 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import delimited_table, encode_cells, starts_with, tab_cells, text_lines
+from ._tokens import (delimited_table, encode_cells, header_count_notes, line_cells, starts_with, text_lines,
+                      text_source, unique_labels)
 
 SIGNATURE = "NO_OF_FRAMES"
 MAX_COLUMNS = 100_000
 _KEYWORD = re.compile(r"^[A-Z][A-Z0-9_]*$")
 
 
-def looks_like_qtm(path: Path) -> bool:
+def looks_like(path: Path) -> bool:
     """Whether the file's first line is a QTM TSV's NO_OF_FRAMES line."""
     return starts_with(path, SIGNATURE)
 
@@ -46,7 +47,7 @@ def read(path: Path, rate=None) -> Recording:
     lines = text_lines(path, "a QTM TSV export")
     header, i = {}, 0
     while i < len(lines):
-        cells = tab_cells(lines[i])
+        cells = line_cells(lines[i])
         if not lines[i].strip():
             i += 1
             continue
@@ -62,18 +63,18 @@ def read(path: Path, rate=None) -> Recording:
     if not names:
         raise InputError(path, "looks like a QTM TSV export but has no MARKER_NAMES line: no 3D data to read")
     leading = 0
-    if i < len(lines) and tab_cells(lines[i])[0].strip().lower() == "frame":
-        column_header = [c.strip() for c in tab_cells(lines[i])]
+    if i < len(lines) and line_cells(lines[i])[0].strip().lower() == "frame":
+        column_header = [c.strip() for c in line_cells(lines[i])]
         leading = 2 if len(column_header) > 1 and column_header[1].lower() == "time" else 1
         i += 1
     rows_at = [k for k in range(i, len(lines)) if lines[k].strip()]
     if not rows_at:
         raise InputError(path, "has a header but no data rows")
     n = len(names)
-    if leading == 0 and len(tab_cells(lines[rows_at[0]])) >= 3 * n + 2:
+    if leading == 0 and len(line_cells(lines[rows_at[0]])) >= 3 * n + 2:
         # two cells more than the markers need: Frame and Time without their header, unless they
         # are empty in every row (a line ending in delimiters)
-        if any(c.strip() for k in rows_at for c in tab_cells(lines[k])[3 * n:3 * n + 2]):
+        if any(c.strip() for k in rows_at for c in line_cells(lines[k])[3 * n:3 * n + 2]):
             leading = 2
     width = leading + 3 * n
     raw_cells, numbers = delimited_table(path, lines, rows_at, width, "MARKER_NAMES and the columns before them make",
@@ -82,14 +83,8 @@ def read(path: Path, rate=None) -> Recording:
     xyz = data.reshape(len(data), n, 3)
     xyz[np.all(xyz == 0.0, axis=2)] = np.nan  # QTM writes an unseen marker as 0, 0, 0
     data = xyz.reshape(len(data), 3 * n)
-    notes = []
-    for key, count in (("NO_OF_FRAMES", len(rows_at)), ("NO_OF_MARKERS", n)):
-        stated = header.get(key, [""])[0] if header.get(key) else ""
-        try:
-            if stated and int(float(stated)) != count:
-                notes.append(f"the header says {key} {stated}; the file holds {count}")
-        except ValueError:
-            notes.append(f"the header's {key} {stated!r} is not a number")
+    notes = header_count_notes([(key, header[key][0] if header.get(key) else None, count)
+                                for key, count in (("NO_OF_FRAMES", len(rows_at)), ("NO_OF_MARKERS", n))])
     file_rate = rate
     try:
         stated_rate = float(header.get("FREQUENCY", ["nan"])[0])
@@ -97,20 +92,12 @@ def read(path: Path, rate=None) -> Recording:
             file_rate = stated_rate
     except (ValueError, IndexError):
         pass
-    source = {"lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "leading": leading,
-              "header_notes": notes, "qtm": True}
-    labels = list(names)
-    seen = {}
-    for m, label in enumerate(labels):
-        if label in seen:
-            labels[m] = f"{label}.{m + 1}"
-        seen[label] = m
-    return Recording(data, labels, file_rate, "mm", "markers", source=source)
+    source = {"reader": "qtm", "lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "leading": leading,
+              "header_notes": notes}
+    return Recording(data, unique_labels(names), file_rate, "mm", "markers", source=source)
 
 
 def encode(recording: Recording) -> bytes:
     """The file's bytes with only the changed cells replaced."""
-    src = recording.source
-    if not isinstance(src, dict) or not src.get("qtm"):
-        raise InputError(recording.path, "a QTM TSV file can only be written from a recording read from one")
+    src = text_source(recording, "qtm", "a QTM TSV file")
     return encode_cells(recording, "\t", src["leading"], "")

@@ -25,13 +25,13 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
-from ._tokens import delimited_table, encode_cells, starts_with, tab_cells, text_lines
+from ._tokens import delimited_table, encode_cells, line_cells, starts_with, text_lines, text_source, trimmed, unique_labels
 
 MAX_COLUMNS = 100_000
 SIGNATURE = "PathFileType"
 
 
-def looks_like_trc(path: Path) -> bool:
+def looks_like(path: Path) -> bool:
     """Whether the file's first line is a TRC's PathFileType line."""
     return starts_with(path, SIGNATURE)
 
@@ -44,14 +44,12 @@ def read(path: Path, rate=None) -> Recording:
     keys = [c.strip() for c in lines[1].split() if c.strip()]
     values = [c.strip() for c in lines[2].split() if c.strip()]
     header = dict(zip(keys, values))
-    names_row, axes_row = tab_cells(lines[3]), tab_cells(lines[4])
+    names_row, axes_row = line_cells(lines[3]), line_cells(lines[4])
     if len(names_row) >= MAX_COLUMNS or len(axes_row) >= MAX_COLUMNS:
         raise InputError(path, f"has more than {MAX_COLUMNS} columns; no motion-capture export does")
     if [c.strip().lower() for c in names_row[:2]] != ["frame#", "time"]:
         raise InputError(path, f"line 4 should start with Frame# and Time, not {names_row[:2]!r}")
-    axes = [c.strip() for c in axes_row[2:]]
-    while axes and axes[-1] == "":
-        axes.pop()
+    axes = trimmed(axes_row[2:])
     if len(axes) % 3 or not axes:
         raise InputError(path, f"line 5 names {len(axes)} coordinate columns, not a whole number of markers")
     n = len(axes) // 3
@@ -59,16 +57,8 @@ def read(path: Path, rate=None) -> Recording:
     if [a.upper() for a in axes] != expected:
         bad = next(k for k, (a, b) in enumerate(zip(axes, expected)) if a.upper() != b)
         raise InputError(path, f"line 5, column {bad + 3}: {axes[bad]!r} where {expected[bad]!r} belongs")
-    labels = []
-    for m in range(n):
-        cell = 2 + 3 * m
-        name = names_row[cell].strip() if cell < len(names_row) else ""
-        labels.append(name or f"M{m + 1:03d}")
-    seen = {}
-    for m, label in enumerate(labels):
-        if label in seen:
-            labels[m] = f"{label}.{m + 1}"
-        seen[label] = m
+    labels = unique_labels([(names_row[2 + 3 * m].strip() if 2 + 3 * m < len(names_row) else "") or f"M{m + 1:03d}"
+                            for m in range(n)])
     first = 5
     while first < len(lines) and not lines[first].strip():
         first += 1
@@ -96,13 +86,11 @@ def read(path: Path, rate=None) -> Recording:
         steps = np.diff(time[np.isfinite(time)])
         file_rate = float(1.0 / np.median(steps)) if steps.size and np.median(steps) > 0 else rate
     units = header.get("Units", "mm") or "mm"
-    source = {"lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "header_notes": notes}
+    source = {"reader": "trc", "lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "header_notes": notes}
     return Recording(data, labels, file_rate, units, "markers", source=source)
 
 
 def encode(recording: Recording) -> bytes:
     """The file's bytes with only the changed cells replaced."""
-    src = recording.source
-    if not isinstance(src, dict) or "raw_cells" not in src or "header_notes" not in src:
-        raise InputError(recording.path, "a TRC file can only be written from a recording read from TRC")
+    text_source(recording, "trc", "a TRC file")
     return encode_cells(recording, "\t", 2, "")

@@ -200,10 +200,7 @@ def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
     (fill [L, 3], those coordinates over the window [frames, 3] for scoring, the window's first
     frame), or None when fewer than three neighbours are observed throughout the gap."""
     F = len(P)
-    lo, hi = max(s - 1, 0), min(e, F - 1)
-    usable = seen[lo:hi + 1].all(axis=0) & np.isfinite(spread[i])
-    usable[i] = False
-    candidates = np.flatnonzero(usable)
+    candidates = _seen_throughout(seen, spread, i, s, e)
     if candidates.size < 3:
         return None
     chosen = candidates[np.argsort(spread[i, candidates], kind="stable")[:neighbours]]
@@ -211,7 +208,7 @@ def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
     a, b = max(0, s - reach), min(F, e + reach)
     window = np.arange(a, b)
     frames = window[seen[window][:, chosen].all(axis=1)]
-    R, c = weighted_kabsch(P[lo, chosen], P[frames][:, chosen], weights)
+    R, c = weighted_kabsch(P[max(s - 1, 0), chosen], P[frames][:, chosen], weights)  # against the first boundary frame
     local = np.full((b - a, 3), np.nan)  # R^T (x - c) at i's observed frames of the window
     obs = seen[frames, i]
     local[frames[obs] - a] = np.einsum("tji,tj->ti", R[obs], P[frames[obs], i] - c[obs])
@@ -240,7 +237,7 @@ GROUP_TOLERANCE = 0.10
 GROUP_CANDIDATES, GROUP_SIZE = 12, 6
 GROUP_TIE = 1.5
 # a group carries a marker only if three of its members are seen in this share of the gap's frames
-# (a foot group lost with the shin marker it carried put it 1.5 m off in HDM_mm)
+# (a foot group lost with the shin marker it carried put it up to 1.8 m off in HDM_mm)
 GROUP_COVERAGE = 0.5
 FILLED_WEIGHT = 0.25  # a partner's earlier fill against its observed position, in the template's frames
 
@@ -293,9 +290,10 @@ def _carried(P, seen, spread, floor, power, i, chosen, a, b, s, e, filled=None):
     """Marker i placed over frames a..b-1 on the partners `chosen`: its position beside them at the
     frame where i and the most of them are seen (nearest its gap s..e-1), moved with them (weighted
     Kabsch per frame, on at least three). Where fewer than three are seen, the members' fills of an
-    earlier pass count too (`filled` [frames, M, 3], weighed FILLED_WEIGHT: taken at every frame
-    they made a synthetic leg 4 times worse); frames still short of three get the line between
-    placed frames. Returns the positions [b-a, 3], or None."""
+    earlier pass count too (`filled` [frames, M, 3], weighed FILLED_WEIGHT; taking them at every
+    frame changed nothing measurable on the masked shared trials, so observed positions alone
+    carry the marker wherever they can); frames still short of three get the line between placed
+    frames. Returns the positions [b-a, 3], or None."""
     counts = np.where(seen[a:b, i], seen[a:b][:, chosen].sum(axis=1), 0)
     if counts.max() < 3:
         return None
@@ -322,20 +320,20 @@ def _carried(P, seen, spread, floor, power, i, chosen, a, b, s, e, filled=None):
     return placed
 
 
-def _seen_throughout(seen, spread, i, s, e) -> bool:
-    """Whether three markers with a known spread to i are seen throughout i's gap s..e-1 and its
-    boundary frames (the rigid predictor's condition)."""
+def _seen_throughout(seen, spread, i, s, e) -> np.ndarray:
+    """The markers with a known spread to i that are seen throughout i's gap s..e-1 and its
+    boundary frames: the rigid predictor's candidates (it needs three)."""
     usable = seen[max(s - 1, 0):min(e, len(seen) - 1) + 1].all(axis=0) & np.isfinite(spread[i])
     usable[i] = False
-    return int(usable.sum()) >= 3
+    return np.flatnonzero(usable)
 
 
 def _template(P, seen, spread, floor, i, s, e, reach, power, filled=None):
     """Marker i carried through a long gap, where no neighbour set is seen throughout it, on the
     rigid group (rigid_groups) that predicts it best where it is seen around the gap (median
     distance between i and its placed position), the nearest of those within GROUP_TIE of the
-    best (on a still stretch every group predicts it as well as the noise allows). Returns (fill [L, 3], the residual observed - placed over the
-    window, window start), or None."""
+    best (on a still stretch every group predicts it as well as the noise allows). Returns
+    (fill [L, 3], the residual observed - placed over the window, window start), or None."""
     F = len(P)
     a, b = max(0, s - reach), min(F, e + reach)
     reference = np.flatnonzero(seen[a:b, i]) + a
@@ -596,13 +594,17 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
             checks.append(factor_frames.LeaveOut.of(factor_frames.fit(hidden, factors), Xc))
         frame_model = (full, checks, folds, origin)
     args = (neighbours, power, reach_factor, pca, weighting, frame_model)
-    result = _local_pass(X, *args, line=False, template=template, across=across, original=X)
+    # the trial as given, with its observed markers and distance spreads: computed once, for the
+    # first pass and for the template predictor of every later one
+    P0 = X.reshape(len(X), -1, 3)
+    original = (P0, ~np.isnan(P0).any(axis=2), distance_spread(P0)) if np.isnan(X).any() else None
+    result = _local_pass(X, *args, line=False, template=template, across=across, original=original)
     stalled = not (np.isnan(X) & ~np.isnan(result.values)).any()
     for k in range(passes):
         # the line goes in on the last pass, or as soon as a pass fills nothing new (the same
         # input gives the same pass again; version 2 stopped there and left those gaps empty)
         last = k == passes - 1 or stalled or not np.isnan(result.values).any()
-        more = _local_pass(result.values, *args, line=last, template=template, across=across, original=X)
+        more = _local_pass(result.values, *args, line=last, template=template, across=across, original=original)
         newly = np.isnan(result.values) & ~np.isnan(more.values)
         result.sd = np.where(newly, more.sd, result.sd)
         stalled = not newly.any()
@@ -632,7 +634,8 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
                 across=None, original=None) -> LocalFill:
     """One pass of local_fill: the gaps of X with neighbours observed throughout (and, with
     `line`, the line across every other gap). `original`: the trial as given (X holds the fills of
-    earlier passes), on whose observed values alone the template predictor carries a marker."""
+    earlier passes) as (positions [frames, M, 3], seen [frames, M], distance_spread), on whose
+    observed values alone the template predictor carries a marker."""
     X = np.asarray(X, dtype=np.float64)
     F, C = X.shape
     M = C // 3
@@ -643,16 +646,16 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
     gaps = gaps_of(~seen)
     if not gaps:
         return LocalFill(out, sd, 0, 0)
-    spread = distance_spread(P)
+    O, observed, spread_observed = original if original is not None else (P, seen, None)
+    same = spread_observed is not None and not (observed != seen).any()
+    spread = spread_observed if same else distance_spread(P)
+    spread_observed = spread if spread_observed is None else spread_observed
     finite = spread[np.isfinite(spread)]
     floor = 1e-3 * (np.median(finite) if finite.size else 0.0) + 1e-12  # a rigid pair's weight stays finite
     pca_pred = _pca_predictions(X, ~seen) if pca else None
     top_speed = SPEED_MARGIN * max_speed(P, seen)
     # out-of-sample PCA predictions for the pretend gaps
     pca_check = _pca_predictions(X, ~seen, folds=_folds(F)) if pca else None
-    O = P if original is None else np.asarray(original, dtype=np.float64).reshape(F, M, 3)
-    observed = ~np.isnan(O).any(axis=2)
-    spread_observed = distance_spread(O) if template and original is not None and (observed != seen).any() else spread
     outgrown = set()  # gaps longer than the frames their marker is seen in within reach
     found = []  # per gap: (marker, start, stop, {predictor: (fill, pretend-gap MSE or None, wander MSE or None)})
     for i, s, e in gaps:
@@ -699,7 +702,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         # by frame, carries the marker; beside another predictor, or alone on the last pass (alone
         # from the first pass it took gaps that the rigid frame fills far better a pass later,
         # once the neighbours' own gaps are filled)
-        if template and (options or line) and not _seen_throughout(observed, spread_observed, i, s, e):
+        if template and (options or line) and _seen_throughout(observed, spread_observed, i, s, e).size < 3:
             carried = _template(O, observed, spread_observed, floor, i, s, e, reach, power, filled=P)
             if carried is not None:
                 fill, residual, a = carried
