@@ -46,7 +46,14 @@ def treadmill():
     return [str(DATA / "gait" / "treadmill_events.c3d")], ["walk"], "events:Foot Strike:Left"
 
 
-SETS = {"cuts": cut_clips, "treadmill": treadmill}
+def gait_archive():
+    """The 12 overground trials of 12 subjects: each one walk along the walkway (about one stride
+    between their foot strikes, so each file is one repetition of the walk)."""
+    files = sorted(str(p) for p in (DATA / "gait" / "biomechzoo-straight").glob("*.c3d"))
+    return files, ["walk"] * len(files), "files"
+
+
+SETS = {"cuts": cut_clips, "treadmill": treadmill, "gait": gait_archive}
 
 
 def main():

@@ -134,8 +134,9 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
     recordings = [formats.read(p, rate=options.rate) for p in paths]
     if len(recordings) > 1 or options.common_markers:
         matched = pipeline.match_markers(recordings, common=options.common_markers)
-        recordings = [_restricted(full, sub) if options.common_markers and sub is not full else sub
-                      for full, sub in zip(recordings, matched)]
+        # a file whose markers were put in the group's order (or cut to the shared ones) is
+        # still written whole, in its own order
+        recordings = [sub if sub is full else _restricted(full, sub) for full, sub in zip(recordings, matched)]
     cycle_spans = [spans[p] for p in paths] if spans is not None else None
     filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans)
     out = []
@@ -636,7 +637,8 @@ def marker_set_groups(paths: list[str], scans: dict[str, Scan]) -> list[list[str
 
 
 def _restricted(full: Recording, subset: Recording) -> Recording:
-    """With --common-markers the fit sees the shared markers only; the file is written whole."""
+    """The fit sees the file's markers in the group's order (with --common-markers, the shared
+    ones only); the file is written whole, in its own order (_whole)."""
     subset.source = {"full": full, "names": subset.names}
     return subset
 
@@ -659,7 +661,7 @@ def _unit_names(r: Recording) -> list[str]:
 
 
 def _whole(recording: Recording, values: np.ndarray) -> tuple[Recording, np.ndarray]:
-    """With --common-markers the fit saw the shared markers only: the file is written whole."""
+    """The file whole, in its own marker order, from a fit of `_restricted` markers."""
     if isinstance(recording.source, dict) and "full" in recording.source:
         full = recording.source["full"]
         index = {n: i for i, n in enumerate(full.names)}

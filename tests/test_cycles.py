@@ -413,6 +413,40 @@ def test_repair_of_clips_fills_from_the_other_clips(tmp_path):
     assert errors["clips"] < 0.7 * errors["local"], errors
 
 
+def test_clips_with_markers_in_another_order_are_written_in_their_own(tmp_path):
+    """Files of one marker set fitted together are put in the first file's marker order; each is
+    still written in its own (the clinical archive's trials list their markers in different
+    orders, and --cycles files wrote none of those before)."""
+    source_path = fixture("gait-header.csv")
+    lines = source_path.read_text().splitlines()
+    header, rows = lines[0].split(","), [line.split(",") for line in lines[1:]]
+    order = [0] + [c for m in reversed(range((len(header) - 1) // 3)) for c in (1 + 3 * m, 2 + 3 * m, 3 + 3 * m)]
+    paths = []
+    for name, cols in (("a.csv", list(range(len(header)))), ("b.csv", order)):
+        out = [[header[c] for c in cols]]
+        for k, row in enumerate(rows):
+            cells = [row[c] for c in cols]
+            if 40 <= k < 70:  # one marker lost for 30 frames, another in the second file
+                gone = 1 if name == "a.csv" else 4
+                cells[gone:gone + 3] = ["", "", ""]
+            out.append(cells)
+        (tmp_path / name).write_text("\n".join(",".join(r) for r in out) + "\n")
+        paths.append(tmp_path / name)
+    done = run_cli("repair", *paths, "-o", tmp_path / "out", "--no-plots", "--no-validate", "--cycles", "files")
+    assert done.returncode == 0, done.stderr
+    truth = formats.read(source_path)
+    for path in paths:
+        source, repaired = formats.read(path), formats.read(tmp_path / "out" / path.name)
+        assert repaired.labels == source.labels  # the file's own order
+        seen = ~np.isnan(source.values)
+        assert np.array_equal(repaired.values[seen], source.values[seen])
+        assert not np.isnan(repaired.values).any()
+        index = [truth.names.index(n) for n in source.names]
+        expected = truth.values.reshape(truth.frames, -1, 3)[:, index].reshape(truth.frames, -1)
+        known = ~seen & ~np.isnan(expected)  # the removed 30 frames (the fixture has gaps of its own)
+        assert known.sum() == 90 and np.sqrt(np.mean((repaired.values - expected)[known] ** 2)) < 20.0
+
+
 def test_repetitions_of_another_movement_are_not_averaged_in():
     from mocapfill.methods import repetitions
     rng = np.random.default_rng(11)
