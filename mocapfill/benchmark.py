@@ -56,6 +56,8 @@ class BenchmarkOptions:
     params: tuple = ()  # (method, key, value) triples
     seed: int = 0
     rate: float | None = None
+    units: str | None = None  # for files that do not state them (--units)
+    amc: str | None = None  # AMC files as angles or joint positions (--amc)
     common_markers: bool = False
     jobs: int = 1
     scheduler: str | None = None
@@ -183,6 +185,9 @@ def cell_key(digests: list[str], method_name: str, params: dict, ratio: float, r
                 "processing": dataclasses.asdict(options.processing), "rate": options.rate,
                 "common_markers": options.common_markers, "classes": options.classes,
                 "stl": options.stl, "classify": options.classify, "cycles": options.cycles}
+    if material["mask"].get("units") is None:  # (options added later: only when given, so stored cells keep their keys)
+        material["mask"].pop("units", None)
+    material.update({k: v for k, v in (("units", options.units), ("amc", options.amc)) if v is not None})
     return hashlib.sha256(json.dumps(material, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
 
@@ -195,7 +200,7 @@ def _load_cell(path: Path) -> dict | None:
 
 
 def load(paths: list[str], options: BenchmarkOptions) -> list[Recording]:
-    recordings = [formats.read(p, rate=options.rate) for p in paths]
+    recordings = [formats.read(p, rate=options.rate, units=options.units, amc=options.amc) for p in paths]
     recordings = pipeline.match_markers(recordings, common=options.common_markers)
     for r in recordings:
         never = pipeline.unobserved_markers(r)

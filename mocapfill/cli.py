@@ -121,8 +121,18 @@ def _check_rate(ctx, param, value):
     return value
 
 
-rate_option = click.option("--rate", type=float, default=None, callback=_check_rate,
-                           help="Frame rate (Hz) for files that do not state one (CSV without a time column).")
+def rate_option(f):
+    """--rate and --units: what to take for files that do not say (a plain CSV)."""
+    f = click.option("--units", type=click.Choice(["mm", "cm", "m"]), default=None,
+                     help="Marker units for files that do not state them (a plain CSV; default mm). "
+                          "A file that states its units is read in those.")(f)
+    return click.option("--rate", type=float, default=None, callback=_check_rate,
+                        help="Frame rate (Hz) for files that do not state one (CSV without a time column).")(f)
+
+
+amc_option = click.option("--amc", type=click.Choice(["angles", "positions"]), default=None,
+                          help="Read AMC files as their dof angles (default) or as their skeleton's joint "
+                               "positions (forward kinematics, mm, Z up).")
 
 
 def processing_options(f):
@@ -146,14 +156,15 @@ def processing_options(f):
 @click.argument("files", nargs=-1, required=True)
 @click.option("--json", "as_json", is_flag=True, help="One JSON document instead of a table.")
 @rate_option
-def info(files, as_json, rate):
+@amc_option
+def info(files, as_json, rate, units, amc):
     """Describe recordings: format, frames, rate, markers, and their gaps."""
     from . import formats
     paths = expand_paths(files)
     entries, failed = [], 0
     for p in paths:
         try:
-            r = formats.read(p, rate=rate)
+            r = formats.read(p, rate=rate, units=units, amc=amc)
             entry = {"path": p, "format": r.format, "kind": r.kind, "frames": r.frames, "rate": r.rate,
                      "units": r.units, "markers" if r.kind == "markers" else "channels": len(r.labels),
                      **r.gap_summary()}
@@ -201,11 +212,11 @@ def info(files, as_json, rate):
 @click.option("--units-frac", type=float, default=1.0, show_default=True, help="Fraction of the units to damage.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @rate_option
-def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_frac, seed, rate):
+def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_frac, seed, rate, units):
     """Damage complete recordings (thesis Algorithm 1 or 2) and keep the truth in <stem>.truth.h5."""
     from .damage import MaskOptions, run
     options = MaskOptions(ratio=ratio, algorithm=int(algorithm), lam=lam, unit=unit,
-                          segment_seconds=segment_seconds, units_frac=units_frac, seed=seed, rate=rate)
+                          segment_seconds=segment_seconds, units_frac=units_frac, seed=seed, rate=rate, units=units)
     results = run(expand_paths(files), out_dir, options)
     failed = [r for r in results if r["status"] != "ok"]
     for r in results:
@@ -243,7 +254,7 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
               help="Fill the gaps that touch the first or last frame (from the other markers), or leave them.")
 @rate_option
 def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, frame, cycles, seed, jobs,
-           scheduler, common_markers, per_file, skip_existing, max_sd, no_plots, validate, max_gap, ends, rate):
+           scheduler, common_markers, per_file, skip_existing, max_sd, no_plots, validate, max_gap, ends, rate, units):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
     from . import pipeline
     from .repair import DEFAULT_METHOD, REPAIR_PROCESSING, RepairOptions, estimate_text, run
@@ -256,7 +267,8 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
     processing = pipeline.Processing(segment_seconds, overlap, length, fps) if given else REPAIR_PROCESSING
     options = RepairOptions(method=method or DEFAULT_METHOD, params=tuple(parse_params(params)),
                             processing=dataclasses.replace(processing, frame=frame), cycles=cycles,
-                            seed=seed, rate=rate, common_markers=common_markers, per_file=per_file, jobs=jobs,
+                            seed=seed, rate=rate, units=units, common_markers=common_markers, per_file=per_file,
+                            jobs=jobs,
                             skip_existing=skip_existing, scheduler=scheduler, max_sd=max_sd, plots=not no_plots,
                             validate=validate, max_gap=parse_length(max_gap), ends=ends)
     if max_sd is not None and not max_sd > 0:
@@ -300,9 +312,10 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
 @click.option("--stl", is_flag=True, help="Also fit every class alone and compare (STL against MTL, Table 6.6).")
 @click.option("--classify", is_flag=True, help="Excess 3-NN misclassification of the reconstructions (A.2.1).")
 @rate_option
+@amc_option
 def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, unit, units_frac, segment_seconds,
               overlap, length, fps, frame, cycles, params, seed, jobs, scheduler, common_markers, manifest, class_pattern, stl,
-              classify, rate):
+              classify, rate, units, amc):
     """Damage complete recordings, fill them with each method, and tabulate the RMSE."""
     from . import methods as registry
     from . import pipeline
@@ -328,11 +341,12 @@ def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, 
                 raise UsageError(f"--param {key}: none of {', '.join(names)} has this parameter")
             triples += [(n, key, value) for n in owners]
     mask_options = MaskOptions(ratio=ratio_values[0] if ratio_values else 0.5, algorithm=int(algorithm), lam=lam,
-                               unit=unit, segment_seconds=segment_seconds, units_frac=units_frac, rate=rate)
+                               unit=unit, segment_seconds=segment_seconds, units_frac=units_frac, rate=rate, units=units)
     paths = expand_paths(files)
     options = BenchmarkOptions(methods=tuple(names), ratios=ratio_values, repetitions=repetitions, mask=mask_options,
                                processing=pipeline.Processing(segment_seconds, overlap, length, fps, frame),
-                               cycles=cycles, params=tuple(triples), seed=seed, rate=rate, common_markers=common_markers, jobs=jobs,
+                               cycles=cycles, params=tuple(triples), seed=seed, rate=rate, units=units, amc=amc,
+                               common_markers=common_markers, jobs=jobs,
                                scheduler=scheduler, classes=classes_for(paths, manifest, class_pattern),
                                stl=stl, classify=classify)
     table, summary = run(paths, out_dir, options, progress=Progress("benchmark"))
@@ -346,7 +360,7 @@ def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, 
 @click.argument("repaired", nargs=-1, required=True)
 @click.option("--json", "as_json", is_flag=True, help="One JSON document instead of text.")
 @rate_option
-def score(truth, repaired, as_json, rate):
+def score(truth, repaired, as_json, rate, units):
     """RMSE of repaired files over the values `mask` removed (TRUTH.h5), per gap-length bin."""
     from . import formats
     from .damage import read_truth
@@ -355,7 +369,7 @@ def score(truth, repaired, as_json, rate):
     entries, failed = [], 0
     for p in expand_paths(repaired):
         try:
-            r = formats.read(p, rate=rate)
+            r = formats.read(p, rate=rate, units=units)
             if r.values.shape != values.shape:
                 raise UsageError(f"{p}: {r.values.shape[0]} frames x {r.values.shape[1]} channels, but {truth} "
                                  f"holds {values.shape[0]} x {values.shape[1]}: not a repair of that recording")

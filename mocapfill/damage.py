@@ -27,6 +27,7 @@ class MaskOptions:
     units_frac: float = 1.0
     seed: int = 0
     rate: float | None = None
+    units: str | None = None  # for files that do not state them (--units)
 
 
 def damage(recording: Recording, options: MaskOptions, rng: np.random.Generator) -> np.ndarray:
@@ -57,7 +58,7 @@ def run(paths: list[str], out_dir, options: MaskOptions) -> list[dict]:
                 reason = first_blocked((target, truth))
                 if reason:
                     raise MocapfillError(f"{p}: {reason}")
-                recording = formats.read(p, rate=options.rate)
+                recording = formats.read(p, rate=options.rate, units=options.units)
                 removed = damage(recording, options, file_rng(options.seed, i))
                 damaged = recording.values.copy()
                 damaged[removed] = np.nan
@@ -65,6 +66,7 @@ def run(paths: list[str], out_dir, options: MaskOptions) -> list[dict]:
                                                          recording.units, recording.kind, source=p,
                                                          joint_of_channel=recording.joint_of_channel, removed=removed))
                 try:
+                    formats.write_companions(recording, target)
                     formats.write(recording.with_values(damaged), target)
                 except BaseException:
                     truth.unlink(missing_ok=True)  # a truth without its damaged copy is a partial output

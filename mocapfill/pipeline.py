@@ -159,7 +159,10 @@ def complete(recordings: list[Recording], values: list[np.ndarray], method: meth
     `meet_data`, each gap's fill is shifted by the model's residual (observed - fitted) at the
     frames before and after the gap, interpolated linearly across it, so the fill meets the
     data at both ends (a model fitted at 30 fps and mapped back otherwise steps into a gap).
-    With `spans` (cycles), frames outside every cycle come back NaN."""
+    With `spans` (cycles), frames outside every cycle come back NaN.
+
+    Methods see marker data in mm (FitContext), whatever the file's units: their physical
+    defaults are stated in mm (the same trial in m and in mm got fills up to 24 mm apart)."""
     frames = body_frames(recordings, values, processing)
     lab_values = values
     if frames is not None:
@@ -167,7 +170,9 @@ def complete(recordings: list[Recording], values: list[np.ndarray], method: meth
     seqs = build_sequences(recordings, values, processing, spans)
     log.info("%s on %d sequences x %d frames x %d dims, %.1f%% missing", method.name, *seqs.Y.shape,
              100 * np.isnan(seqs.Y).mean())
-    context = methods.FitContext(units_per_value=seqs.scale, offset=seqs.mean, kind=recordings[0].kind)
+    factor = to_mm(recordings)
+    context = methods.FitContext(units_per_value=seqs.scale * factor, offset=seqs.mean * factor,
+                                 kind=recordings[0].kind)
     completion = method.fit(seqs.Y, rng, context)
     back, variance = seqs.to_frames(completion.mean, completion.variance)
     if frames is not None:  # back to the lab: the same centre and heading, so exactly inverse
@@ -181,6 +186,18 @@ def complete(recordings: list[Recording], values: list[np.ndarray], method: meth
     if variance is not None:
         sd = [np.where(np.isnan(v), np.sqrt(np.maximum(var, 0.0)), 0.0) for v, var in zip(values, variance)]
     return Filled(filled, sd, completion, seqs, frames)
+
+
+def to_mm(recordings: list[Recording]) -> float:
+    """The factor from the recordings' units to mm (1 for channels and units not in UNITS_TO_MM);
+    one joint fit cannot mix units."""
+    from .formats import UNITS_TO_MM
+    first = recordings[0]
+    for r in recordings[1:]:
+        if r.kind == "markers" and r.units != first.units:
+            raise InputError(r.path, f"its units ({r.units}) differ from those of {first.path} ({first.units}): "
+                                     f"they cannot be fitted together (repair them apart, or give --units)")
+    return UNITS_TO_MM.get(first.units, 1.0) if first.kind == "markers" else 1.0
 
 
 def gap_bridge(residual: np.ndarray) -> np.ndarray:

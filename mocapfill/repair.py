@@ -58,6 +58,7 @@ class RepairOptions:
     processing: pipeline.Processing = dataclasses.field(default_factory=lambda: REPAIR_PROCESSING)
     seed: int = 0
     rate: float | None = None
+    units: str | None = None  # for files that do not state them (--units)
     common_markers: bool = False
     per_file: bool = False
     jobs: int = 1
@@ -131,7 +132,7 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
     the fingerprint of each file's output (inputs and options), recorded beside it; `spans` each
     file's cycles (--cycles)."""
     paths = [r.input for r in results]
-    recordings = [formats.read(p, rate=options.rate) for p in paths]
+    recordings = [formats.read(p, rate=options.rate, units=options.units) for p in paths]
     if len(recordings) > 1 or options.common_markers:
         matched = pipeline.match_markers(recordings, common=options.common_markers)
         # a file whose markers were put in the group's order (or cut to the shared ones) is
@@ -144,7 +145,7 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
         result = dataclasses.replace(results[k], validation=checks[k])
         sd = sds[k] if sds is not None else None
         if absent:
-            values, sd, said = _from_donors(r, values, sd, absent, (donors or {}).get(p, {}), options.rate)
+            values, sd, said = _from_donors(r, values, sd, absent, (donors or {}).get(p, {}), options)
             result.note = said
         limited = _limited(r, options)
         if limited:
@@ -187,6 +188,7 @@ def _deliver(recording: Recording, values: np.ndarray, target: Path, sides: dict
             written.append(path)
             setattr(result, SIDE_FIELDS[side], str(path))
         recording, values = _whole(recording, values)
+        written += formats.write_companions(recording, target)
         formats.write(recording.with_values(values), target)
         written.append(target)
         result.status, result.output = "ok", str(target)
@@ -225,7 +227,7 @@ def _fit_observed(recordings: list[Recording], options: RepairOptions, seed: int
     return expand(values), (None if sds is None else expand(sds)), note, checks, absent
 
 
-def _from_donors(r: Recording, values, sd, absent: list[str], donors: dict, rate):
+def _from_donors(r: Recording, values, sd, absent: list[str], donors: dict, options: "RepairOptions"):
     """Fill the markers `r` never observes from other trials of its marker set (a rigid template
     on their most rigid neighbours, methods/local.template_fill). Returns values, sd, and a note."""
     from .methods.local import template_fill
@@ -233,7 +235,9 @@ def _from_donors(r: Recording, values, sd, absent: list[str], donors: dict, rate
 
     def donor(path):
         if path not in read:
-            read[path] = formats.read(path, rate=rate).select_markers(r.names).values
+            d = formats.read(path, rate=options.rate, units=options.units).select_markers(r.names)
+            scale = formats.UNITS_TO_MM.get(d.units, 1.0) / formats.UNITS_TO_MM.get(r.units, 1.0)
+            read[path] = d.values * scale  # in r's units
         return read[path]
 
     filled, missing = [], []
@@ -305,7 +309,7 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
         if use_cycles:
             return _fill_cycles(recordings, values, method, seed, processing, spans)
         if across:
-            return _fill_local_across(values, method, spans, [r.rate for r in recordings])
+            return _fill_local_across(recordings, values, method, spans)
         return pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
                                  meet_data=not method.single_trial)
 
@@ -318,19 +322,22 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
     return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
 
 
-def _fill_local_across(values, method, spans, rates) -> pipeline.Filled:
+def _fill_local_across(recordings, values, method, spans) -> pipeline.Filled:
     """`local` with a third predictor: every cycle of the group's files predicted from the other
     cycles (methods/repetitions.py), weighted against the rigid and PCA fills by the same
-    pretend-gap errors. Frames outside every cycle get the two usual predictors."""
+    pretend-gap errors. Frames outside every cycle get the two usual predictors. Fitted in mm,
+    like every method (pipeline.complete)."""
     from .methods import Completion, repetitions
-    across, checks = repetitions.predictions(values, spans, rates=rates)
-    done = [method.fill_trial(v, across=(a, c)) for v, a, c in zip(values, across, checks)]
+    to_mm = pipeline.to_mm(recordings)
+    mm = [v * to_mm for v in values]
+    across, checks = repetitions.predictions(mm, spans, rates=[r.rate for r in recordings])
+    done = [method.fill_trial(v, across=(a, c)) for v, a, c in zip(mm, across, checks)]
     gaps, covered = sum(d.gaps for d in done), sum(d.covered for d in done)
     info = {"gaps": gaps, "covered": covered}
     if covered < gaps:
         info["unfilled"] = f"local filled {covered} of {gaps} gaps"
-    filled = [np.where(np.isnan(v), d.values, v) for v, d in zip(values, done)]
-    sd = [np.where(np.isnan(v), d.sd, 0.0) for v, d in zip(values, done)]
+    filled = [np.where(np.isnan(v), d.values / to_mm, v) for v, d in zip(values, done)]
+    sd = [np.where(np.isnan(v), d.sd / to_mm, 0.0) for v, d in zip(values, done)]
     return pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None)
 
 
@@ -470,7 +477,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         spans: dict[str, list] = {}  # --cycles: each file's cycles, found now so a bad file fails alone
         for p in [p for p in paths if results[p].error is None]:
             try:
-                recording = formats.read(p, rate=options.rate)
+                recording = formats.read(p, rate=options.rate, units=options.units)
                 scans[p] = Scan.of(recording, formats.file_digest(p))
                 if spec is not None:
                     found = cycles.find(recording, spec, table)
@@ -481,7 +488,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
             except Exception as exc:  # a bug on one file must not stop the batch
                 results[p].error = f"{p}: {InternalError.of(exc)}"
         for p in [p for p in scans if scans[p].empty]:  # nothing observed: nothing to fill from
-            _write_unchanged(p, targets[p], results[p], options.rate)
+            _write_unchanged(p, targets[p], results[p], options)
         readable = [p for p in scans if not scans[p].empty]
         single = methods.get(options.method).single_trial
         if options.per_file or (single and spec is None):
@@ -580,6 +587,7 @@ def fill_fingerprint(digests: list[str], options: RepairOptions) -> str:
     cls = methods.get(options.method)
     what = {"mocapfill": __version__, "method": options.method, "method_version": cls.version,
             "params": sorted(options.params), "seed": options.seed, "rate": options.rate,
+            **({"units": options.units} if options.units else {}),
             "processing": None if cls.single_trial else dataclasses.asdict(options.processing),
             "common_markers": options.common_markers, "per_file": options.per_file,
             "validate": options.validate, "inputs": digests}
@@ -686,10 +694,10 @@ def _count(recording: Recording, values: np.ndarray, result: FileResult) -> None
                            if np.isnan(values[:, cols]).any()}
 
 
-def _write_unchanged(path: str, target: Path, result: FileResult, rate) -> None:
+def _write_unchanged(path: str, target: Path, result: FileResult, options: "RepairOptions") -> None:
     """A file in which nothing is observed has nothing to fill from: written as it is, reported."""
     try:
-        recording = formats.read(path, rate=rate)
+        recording = formats.read(path, rate=options.rate, units=options.units)
         _count(recording, recording.values, result)
         result.note = "nothing is observed in this file, so there is nothing to fill from; written unchanged"
         formats.write(recording, target)

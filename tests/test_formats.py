@@ -1,5 +1,6 @@
 """Readers and writers: what counts as missing, exact round trips, and an independent reader."""
 import hashlib
+import json
 import warnings
 
 import c3d
@@ -263,8 +264,13 @@ def test_dispatch_errors(tmp_path):
     (tmp_path / "e.csv").write_text("")
     with pytest.raises(InputError, match="is empty"):
         formats.read(tmp_path / "e.csv")
-    with pytest.raises(InputError, match="unknown file type"):
+    (tmp_path / "x.doc").write_text("text")
+    with pytest.raises(InputError, match="unknown file type '.doc'; it reads C3D"):
         formats.read(tmp_path / "x.doc")
+    for name, what in (("scene.fbx", "Autodesk FBX"), ("trial.mat", "MATLAB")):  # named, with what is read
+        (tmp_path / name).write_bytes(b"\x00" * 16)
+        with pytest.raises(InputError, match=f"{what} files .* are not read by mocapfill; it reads C3D .*TRC"):
+            formats.read(tmp_path / name)
     with pytest.raises(InputError, match="no such file"):
         formats.read(tmp_path / "none.c3d")
 
@@ -467,8 +473,33 @@ def test_nexus_files_without_markers_say_what_they_hold(tmp_path):
     r = run_cli("info", shared("formats/vicon-csv/pycgm_Movement_trial.csv"))
     assert r.returncode == 2 and "looks like a Vicon Nexus CSV export, but has no Trajectories block: it holds " \
         "Model Outputs only" in r.stderr and len(r.stderr.strip().splitlines()) == 1
-    r = run_cli("info", shared("formats/vicon-csv/pycgm_Sample_Static.csv"))
-    assert r.returncode == 2 and "legacy Vicon ASCII export" in r.stderr
+
+
+def test_legacy_vicon_ascii_fills_markers_and_keeps_model_outputs(tmp_path):
+    """The legacy TRAJECTORIES export mixes markers, segment axis points and Plug-in-Gait angles
+    in one block: the 35 markers and 4 unlabelled trajectories are read (and filled), the rest is
+    counted apart and kept byte for byte."""
+    from conftest import run_cli, shared
+    from mocapfill.damage import read_truth
+    src = shared("formats/vicon-csv/pycgm_Sample_Static.csv")
+    rec = formats.read(src)
+    assert (rec.format, rec.frames, len(rec.names), rec.rate, rec.units) == ("nexus", 275, 39, 100.0, "mm")
+    assert (rec.source["model_outputs"], rec.source["virtual_points"]) == (26, 76)
+    assert rec.names[:2] == ["LFHD", "RFHD"] and "*111" in rec.names and "PELO" not in rec.names
+    formats.write(rec, tmp_path / "same.csv")
+    assert (tmp_path / "same.csv").read_bytes() == src.read_bytes()
+    masked, repaired = tmp_path / "masked", tmp_path / "repaired"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.2", "--units-frac", "0.3", "--seed", "2").returncode == 0
+    assert run_cli("repair", masked / src.name, "-o", repaired, "--no-plots", "--no-validate").returncode == 0
+    truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
+    before = [line.split(",") for line in src.read_text().splitlines()]
+    after = [line.split(",") for line in (repaired / src.name).read_text().splitlines()]
+    changed = {(i, c) for i, (a, b) in enumerate(zip(before, after)) for c in range(len(a)) if a[c] != b[c]}
+    columns = rec.source["columns"]
+    assert len(before) == len(after) and changed <= {(rec.source["rows_at"][r], int(columns[c]))
+                                                     for r, c in zip(*np.nonzero(removed))}
+    out = formats.read(repaired / src.name).values
+    assert np.sqrt(np.mean((out - truth)[removed] ** 2)) < 0.5  # a static trial (0.03 mm measured)
 
 
 @pytest.mark.parametrize("name, frames, channels, rate, units", [
@@ -498,3 +529,133 @@ def test_opensim_mot_and_sto_read_as_channels_and_repair_in_place(tmp_path, name
     frames_ = np.arange(len(truth))
     line = np.column_stack([np.interp(frames_, frames_[~np.isnan(c)], c[~np.isnan(c)]) for c in damaged.T])
     assert np.sqrt(np.mean((filled - truth)[removed] ** 2)) <= 1.1 * np.sqrt(np.mean((line - truth)[removed] ** 2))
+
+
+@pytest.mark.parametrize("name, frames, markers, units, untracked", [
+    ("gliderstudio_V4_throw_003.csv", 354, 5, "mm", 86), ("hmv-s16_sample_optitrack_take.csv", 250, 12, "m", 0)])
+def test_motive_csv_fills_markers_and_keeps_rigid_bodies(tmp_path, name, frames, markers, units, untracked):
+    """Both Motive 1.2x layouts: labelled, rigid-body and unlabelled markers read (the poses and
+    quality columns kept), an untracked rigid body noted, and a masked copy repaired with only its
+    gap cells changed, the rigid-body columns byte-identical."""
+    from conftest import run_cli, shared
+    from mocapfill.damage import read_truth
+    src = shared(f"formats/optitrack-csv/{name}")
+    rec = formats.read(src)
+    assert (rec.format, rec.frames, len(rec.names), rec.units, rec.rate) == ("motive", frames, markers, units, 120.0)
+    notes = " ".join(rec.source["header_notes"])
+    assert (f"untracked (identity at the origin) in {untracked} of" in notes) == bool(untracked)
+    formats.write(rec, tmp_path / name)
+    assert (tmp_path / name).read_bytes() == src.read_bytes()
+    masked, repaired = tmp_path / "masked", tmp_path / "repaired"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.2", "--seed", "3").returncode == 0
+    done = run_cli("repair", masked / name, "-o", repaired, "--no-plots", "--no-validate")
+    assert done.returncode == 0, done.stderr
+    truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
+    columns = set(rec.source["columns"].tolist())
+    before = [line.split(",") for line in (masked / name).read_text().splitlines()]
+    after = [line.split(",") for line in (repaired / name).read_text().splitlines()]
+    assert len(before) == len(after)
+    changed = {(i, c) for i, (a, b) in enumerate(zip(before, after)) for c in range(len(a)) if a[c] != b[c]}
+    rows = rec.source["rows_at"]
+    out = formats.read(repaired / name).values
+    # the removed values and the file's own gaps (but markers never seen: those stay empty)
+    filled = np.isnan(formats.read(masked / name).values) & ~np.isnan(out)
+    gaps = {(rows[r], int(rec.source["columns"][c])) for r, c in zip(*np.nonzero(filled))}
+    assert changed == gaps and all(c in columns for _, c in changed)
+    assert not np.isnan(out[removed]).any() and removed.sum() > 100
+    frames_ = np.arange(frames)  # the fill is no worse than a straight line across each gap
+    damaged = np.where(removed, np.nan, truth)
+    line = np.column_stack([np.interp(frames_, frames_[~np.isnan(c)], c[~np.isnan(c)]) if (~np.isnan(c)).sum() > 1
+                            else c for c in damaged.T])
+    assert np.sqrt(np.mean((out - truth)[removed] ** 2)) <= np.sqrt(np.nanmean((line - truth)[removed] ** 2))
+
+
+def test_units_fits_in_mm_whatever_the_files_units(tmp_path):
+    """The same trial in m and in mm gets the same fills (the methods work in mm: PMM's 200-mm
+    weight scale put the metres fills up to 24 mm off before); --units says what a plain CSV is
+    in, a file that states its units keeps them, and info says when a file does not say."""
+    import dataclasses
+    from conftest import run_cli
+    from mocapfill import methods, pipeline
+    mm = formats.read(fixture("gait-header.csv"))
+    assert mm.units == "mm" and any("does not state its units" in n for n in mm.source["header_notes"])
+    metres = dataclasses.replace(mm, values=mm.values / 1000, original=mm.original / 1000, units="m")
+    unstated = dataclasses.replace(metres, units="mm")  # the same metres, taken for mm as before
+    gaps = np.isnan(mm.values)
+    for name in ("pmm", "local"):
+        fills = [pipeline.complete([r], [r.values], methods.get(name)(), np.random.default_rng(0),
+                                   pipeline.Processing()).values[0] for r in (mm, metres, unstated)]
+        apart = [np.abs(f[gaps] * 1000 - fills[0][gaps]).max() for f in fills[1:]]
+        assert np.array_equal(fills[1][~gaps], metres.values[~gaps])  # observed values untouched
+        assert apart[0] < 1e-6 and apart[1] > 10.0, (name, apart)
+    lines = fixture("gait-header.csv").read_text().splitlines()
+    scaled = [lines[0]] + [",".join([row.split(",")[0]] + [f"{float(x) / 1000:.6f}" if x else x
+                                                           for x in row.split(",")[1:]]) for row in lines[1:]]
+    (tmp_path / "walk.csv").write_text("\n".join(scaled) + "\n")
+    said = run_cli("info", tmp_path / "walk.csv", "--units", "m", "--json")
+    assert said.returncode == 0 and json.loads(said.stdout)[0]["units"] == "m" and "notes" not in json.loads(said.stdout)[0]
+    done = run_cli("repair", tmp_path / "walk.csv", "-o", tmp_path / "out", "--units", "m", "--no-plots")
+    assert done.returncode == 0 and done.stdout.strip().endswith(" m")
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert report["files"][0]["validation"]["units"] == "m"
+    stated = run_cli("info", fixture("hdm_mm_200.c3d"), "--units", "m", "--json")
+    assert json.loads(stated.stdout)[0]["units"] == "mm"  # the file says mm
+
+
+def test_amc_joint_positions_equal_the_hdm05_c3d_on_every_clip():
+    """Forward kinematics of every HDM05 cut clip's ASF/AMC gives the 31 joint positions of its
+    C3D (computed independently, data README) within 1 mm, bones in the same order."""
+    from conftest import shared
+    folder = shared("hdm05-cuts")
+    worst, clips = 0.0, sorted(folder.glob("*.c3d"))
+    assert len(clips) == 188
+    for clip in clips:
+        positions = formats.read(folder / "amc" / f"{clip.stem}.amc", amc="positions")
+        truth = formats.read(clip)
+        assert positions.names == truth.names and positions.units == "mm" and positions.rate == 120.0
+        worst = max(worst, float(np.abs(positions.values - truth.values).max()))
+    assert worst < 1.0, worst
+
+
+def test_amc_angles_round_trip_repair_and_messages(tmp_path):
+    """The CMU clip (CRLF, a comment inserted, 3-digit exponents, trailing spaces) reads as its dof
+    channels and writes back byte for byte; a masked copy repairs with only its gap tokens
+    changed; the skeleton is found by name; positions are not written back."""
+    import shutil
+    from conftest import run_cli, shared
+    from mocapfill.damage import read_truth
+    folder = tmp_path / "clips"
+    folder.mkdir()
+    for name in ("fairmotion_11.asf", "fairmotion_11_01.amc"):
+        shutil.copyfile(shared(f"formats/asf-amc/{name}"), folder / name)
+    src = folder / "fairmotion_11_01.amc"
+    rec = formats.read(src)
+    assert (rec.format, rec.kind, rec.frames, rec.units, rec.rate) == ("amc", "channels", 597, "deg", 120.0)
+    assert rec.labels[:7] == ["root.tx", "root.ty", "root.tz", "root.rx", "root.ry", "root.rz", "lowerback.rx"]
+    formats.write(rec, tmp_path / "same.amc")
+    assert (tmp_path / "same.amc").read_bytes() == src.read_bytes()
+    masked, repaired = tmp_path / "masked", tmp_path / "repaired"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.2", "--unit", "channel", "--units-frac", "0.2",
+                   "--seed", "4").returncode == 0
+    assert (masked / "fairmotion_11.asf").read_bytes() == (folder / "fairmotion_11.asf").read_bytes()  # beside it
+    done = run_cli("repair", masked / src.name, "-o", repaired, "--no-plots", "--no-validate")
+    assert done.returncode == 0, done.stderr
+    truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
+    before, after = src.read_bytes().split(b"\r\n"), (repaired / src.name).read_bytes().split(b"\r\n")
+    changed = {k for k, (a, b) in enumerate(zip(before, after)) if a != b}
+    lines = {int(rec.source["where"][r, 0, c]) for r, c in zip(*np.nonzero(removed))}
+    assert len(before) == len(after) and changed == lines
+    out = formats.read(repaired / src.name).values
+    assert not np.isnan(out[removed]).any()
+    # positions: bones in breadth-first order, and never written into an AMC
+    positions = formats.read(src, amc="positions")
+    assert positions.kind == "markers" and positions.names[:4] == ["root", "lhipjoint", "rhipjoint", "lowerback"]
+    with pytest.raises(InputError, match="cannot be written back"):
+        formats.write(positions, tmp_path / "p.amc")
+    (folder / "other.asf").write_bytes((folder / "fairmotion_11.asf").read_bytes())
+    assert formats.read(src).source["skeleton"].endswith("fairmotion_11.asf")  # the longest prefix wins
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    shutil.copyfile(src, lonely / "walk.amc")
+    with pytest.raises(InputError, match="needs its ASF skeleton beside it"):
+        formats.read(lonely / "walk.amc")

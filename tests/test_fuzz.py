@@ -159,6 +159,12 @@ def text_mutations(text: str, rng) -> list:
                     ("nul", text.encode()[:middle] + b"\x00" + text.encode()[middle:], True)]
 
 
+def header_truncations(lines: list[str], count: int) -> list:
+    """The file cut at each of its first `count` lines and within it: all refused."""
+    return [(f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True)
+            for k in range(count) for cut in (0, len(lines[k]) // 2)]
+
+
 def row_mutations(lines: list[str], first_row: int, delimiter: str, rng, first_number: int = 0) -> list:
     """30 ragged data rows (cells too many, or a row that stops early) and 30 rows with text in a
     numeric cell (from column `first_number` on), among the data rows from `first_row`: all refused."""
@@ -242,10 +248,7 @@ def nexus_corpus():
     rng = np.random.default_rng(19)
     text = fixture("nexus_40.csv").read_bytes().decode().replace("\r\n", "\n")
     lines = text.splitlines(keepends=True)
-    cases = []
-    for k in range(5):  # truncation at every header line (and within it)
-        for cut in (0, len(lines[k]) // 2):
-            cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True))
+    cases = header_truncations(lines, 5)
     cases += row_mutations(lines, 5, ",", rng, first_number=2)
     for k in range(30):  # the rate, the X/Y/Z row, a name on a Y or Z column
         bad = list(lines)
@@ -272,15 +275,43 @@ def nexus_corpus():
     return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
 
 
+def motive_corpus():
+    rng = np.random.default_rng(29)
+    text = fixture("motive_40.csv").read_bytes().decode().replace("\r\n", "\n")
+    lines = text.splitlines(keepends=True)
+    cases = header_truncations(lines, 7)
+    cases += row_mutations(lines, 7, ",", rng, first_number=0)
+    for k in range(20):  # a wrong frame count, rates that are not numbers: read what is there
+        bad = list(lines)
+        bad[0] = bad[0].replace("Total Exported Frames,250", f"Total Exported Frames,{int(rng.integers(0, 10**7))}")
+        if k % 2:
+            bad[0] = bad[0].replace("Export Frame Rate,120.000000", f"Export Frame Rate,{['x', '-1', '0', ''][k % 4]}")
+        cases.append((f"counts{k}", "".join(bad), False))
+    for k in range(20):  # a type, a name or a Position label changed: fewer markers, or refused
+        bad = list(lines)
+        row = (2, 3, 5)[k % 3]
+        cells = bad[row].rstrip("\n").split(",")
+        cells[int(rng.integers(2, len(cells)))] = ["Bone", "Stray", "", "Rotation", "Marker"][k % 5]
+        bad[row] = ",".join(cells) + "\n"
+        cases.append((f"labels{k}", "".join(bad), False))
+    cases.append(("units", lines[0].replace("Meters", "Furlongs") + "".join(lines[1:]), True))
+    cases.append(("no-markers", "".join(l.replace("Rigid Body Marker", "Bone Marker").replace(",Marker", ",Bone")
+                                       for l in lines), True))
+    cases.append(("no-frame-row", "".join(lines[:6] + lines[7:]), True))
+    cases.append(("no-rows", "".join(lines[:7]), True))
+    cases.append(("million-columns", "".join(lines[:6]) + "Frame,Time" + ",X" * 1_000_000 + "\n", True))
+    dup = list(lines)
+    dup[3] = dup[3].replace("Unlabeled:110", "Unlabeled:108")
+    cases.append(("duplicate-names", "".join(dup), False))
+    return [(n, t.encode("utf-8"), f) for n, t, f in cases] + text_mutations(text, rng)
+
+
 def opensim_corpus():
     rng = np.random.default_rng(23)
     text = fixture("coordinates_40.sto").read_text()
     lines = text.splitlines(keepends=True)
     end = next(i for i, line in enumerate(lines) if line.strip() == "endheader")
-    cases = []
-    for k in range(end + 2):  # truncation at every header line (and within it)
-        for cut in (0, len(lines[k]) // 2):
-            cases.append((f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True))
+    cases = header_truncations(lines, end + 2)
     cases += row_mutations(lines, end + 2, "\t", rng, first_number=0)
     for k in range(24):  # wrong header counts: read what is there
         bad = list(lines)
@@ -465,10 +496,90 @@ def test_c3d_corpus(tmp_path):
 
 @pytest.mark.parametrize("suffix, corpus, refused", [
     (".csv", csv_corpus, 60), (".trc", trc_corpus, 60), (".tsv", qtm_corpus, 60), (".csv", nexus_corpus, 60),
+    (".csv", motive_corpus, 60),
     (".sto", opensim_corpus, 60), (".bvh", bvh_corpus, 150)], ids=lambda v: getattr(v, "__name__", None))
 def test_text_corpus(tmp_path, suffix, corpus, refused):
     outcomes = run_corpus(tmp_path, suffix, corpus())
     assert outcomes.count("error") >= refused
+
+
+def amc_corpus():
+    """Mutations of a CMU AMC excerpt, read with its (intact) ASF beside it."""
+    rng = np.random.default_rng(31)
+    text = fixture("fairmotion_11_01_12.amc").read_bytes().decode().replace("\r\n", "\n")
+    lines = text.splitlines(keepends=True)
+    starts = [i for i, line in enumerate(lines) if line.strip().isdigit()]
+    cases = [(f"head{k}", "".join(lines[:k]), True) for k in range(starts[0] + 1)]  # no bone line yet
+    for k in range(70):  # a bone line broken: a value too many or too few, text, an unknown bone
+        bad = list(lines)
+        i = int(rng.integers(starts[0] + 1, len(bad)))
+        words = bad[i].split()
+        if not words or words[0].isdigit():
+            continue
+        kind = k % 4
+        words = (words + ["1.0"] if kind == 0 else words[:-1] if kind == 1 and len(words) > 1 else
+                 words[:1] + ["abc"] + words[2:] if kind == 2 and len(words) > 1 else ["nobone"] + words[1:])
+        bad[i] = " ".join(words) + "\n"
+        cases.append((f"bone{k}", "".join(bad), True))
+    for k in range(30):  # a frame that lacks a bone
+        bad = list(lines)
+        f = int(rng.integers(0, len(starts) - 1))
+        del bad[starts[f] + 1 + int(rng.integers(0, starts[f + 1] - starts[f] - 1))]
+        cases.append((f"lacks{k}", "".join(bad), True))
+    for k in range(20):  # nan tokens: missing values, read
+        bad = list(lines)
+        i = starts[int(rng.integers(0, len(starts)))] + 1 + int(rng.integers(0, 3))
+        words = bad[i].split()
+        words[1] = ["nan", "NaN", "inf"][k % 3]
+        bad[i] = " ".join(words) + "\n"
+        cases.append((f"nan{k}", "".join(bad), False))
+    cases.append(("values-before-frame", lines[starts[0] + 1] + "".join(lines), True))
+    cases.append(("no-frames", "".join(lines[:starts[0]]), True))
+    cases.append(("million-values", "".join(lines[:starts[0] + 1]) + "root" + " 1" * 1_000_000 + "\n", True))
+    return [(n, t.encode("utf-8"), f) for n, t, f in cases] + latin1_allowed(text_mutations(text, rng))
+
+
+def latin1_allowed(cases):
+    """ASF/AMC are read as Latin-1 where they are not UTF-8 (HDM05's comments): such bytes may read."""
+    return [(n, data, False if n == "nonutf8" else f) for n, data, f in cases]
+
+
+def asf_corpus():
+    """Mutations of the ASF beside an intact AMC."""
+    rng = np.random.default_rng(37)
+    text = fixture("fairmotion_11.asf").read_bytes().decode().replace("\r\n", "\n")
+    lines = text.splitlines(keepends=True)
+    cases = []
+    for k in range(40):  # a bone's line broken
+        bad = list(lines)
+        i = int(rng.integers(0, len(bad)))
+        words = bad[i].split()
+        if not words:
+            continue
+        words = words[:1] + [["abc", "", "1e999", "XYQ"][k % 4]] + words[2:]
+        bad[i] = " ".join(w for w in words if w) + "\n"
+        cases.append((f"line{k}", "".join(bad), False))
+    hierarchy = next(i for i, line in enumerate(lines) if line.startswith(":hierarchy"))
+    cases.append(("no-bones", "".join(l for l in lines if "begin" not in l and " end" not in l), True))
+    cases.append(("bad-hierarchy", "".join(lines[:hierarchy + 2]) + "  root nobone\n  end\n", True))
+    cases.append(("twice-in-hierarchy", "".join(lines[:hierarchy + 2]) + "  root lhipjoint lhipjoint\n  end\n", True))
+    cases.append(("length-zero", text.replace("length 0.45", "length 0"), True))
+    return [(n, t.encode("utf-8"), f) for n, t, f in cases] + latin1_allowed(text_mutations(text, rng))
+
+
+def test_amc_and_asf_corpus(tmp_path):
+    """An AMC is read with the ASF beside it: both mutated, one at a time."""
+    asf, amc = fixture("fairmotion_11.asf").read_bytes(), fixture("fairmotion_11_01_12.amc").read_bytes()
+    (tmp_path / "case.asf").write_bytes(asf)
+    outcomes = run_corpus(tmp_path, ".amc", amc_corpus())  # case-<name>.amc: case.asf is its skeleton
+    assert outcomes.count("error") >= 60
+    skeletons = asf_corpus()
+    outcomes = []
+    for name, data, must_fail in skeletons:
+        (tmp_path / "case.asf").write_bytes(data)
+        (tmp_path / "case-walk.amc").write_bytes(amc)
+        outcomes.append(check_case(tmp_path / "case-walk.amc", must_fail))
+    assert len(skeletons) >= 100 and outcomes.count("error") >= 20
 
 
 def test_hdf5_corpus(tmp_path):
@@ -489,9 +600,12 @@ def _mutations(base: bytes):
 
 @pytest.mark.parametrize("name, suffix", [("hdm_mm_200.c3d", ".c3d"), ("gait-header.csv", ".csv"),
                                           ("mocapbank_120.bvh", ".bvh"), ("walk_40.trc", ".trc"),
-                                          ("nexus_40.csv", ".csv"), ("coordinates_40.sto", ".sto")])
+                                          ("nexus_40.csv", ".csv"), ("coordinates_40.sto", ".sto"),
+                                          ("motive_40.csv", ".csv"), ("fairmotion_11_01_12.amc", ".amc")])
 def test_hypothesis_mutations(tmp_path, name, suffix):
     base = fixture(name).read_bytes()
+    if suffix == ".amc":  # read with its skeleton beside it
+        (tmp_path / "fuzz.asf").write_bytes(fixture("fairmotion_11.asf").read_bytes())
 
     @FUZZ
     @given(data=_mutations(base))

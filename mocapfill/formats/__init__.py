@@ -16,17 +16,33 @@ from ..errors import InputError, OutputError, UsageError
 from ..recording import Recording
 
 SUFFIXES = {".c3d": "c3d", ".csv": "csv", ".txt": "csv", ".tsv": "csv", ".bvh": "bvh",
-            ".h5": "hdf5", ".hdf5": "hdf5", ".trc": "trc", ".mot": "opensim", ".sto": "opensim"}
+            ".h5": "hdf5", ".hdf5": "hdf5", ".trc": "trc", ".mot": "opensim", ".sto": "opensim", ".amc": "amc"}
+
+
+READS = ("C3D (.c3d), BVH (.bvh), ASF/AMC (.amc), TRC (.trc), OpenSim (.mot, .sto), CSV tables and Vicon Nexus, "
+         "Qualisys QTM "
+         "and OptiTrack Motive exports (.csv, .tsv, .txt), and its own HDF5 (.h5)")
+# file types users meet in motion-capture archives that mocapfill does not read: named, not "unknown"
+OTHER_TYPES = {".fbx": "Autodesk FBX", ".mat": "MATLAB", ".xlsx": "Excel", ".xls": "Excel",
+               ".x2d": "Vicon raw camera (X2D)", ".qtm": "Qualisys project (QTM)",
+               ".tak": "OptiTrack take (TAK)", ".npy": "NumPy", ".npz": "NumPy", ".json": "JSON",
+               ".osim": "OpenSim model"}
 
 
 def format_of(path) -> str:
     """The format of `path`: by its suffix, and for text suffixes by its content too (a `.txt` or
     `.csv` that starts with a TRC's PathFileType line is a TRC, one that starts with NO_OF_FRAMES
-    a Qualisys QTM TSV export, one whose first line names a Vicon Nexus block a Nexus CSV export)."""
+    a Qualisys QTM TSV export, one whose first line names a Vicon Nexus block a Nexus CSV export,
+    one that starts with `Format Version,` an OptiTrack Motive CSV export)."""
     suffix = Path(path).suffix.lower()
+    if suffix == ".asf":
+        raise InputError(path, "is an ASF skeleton, which holds no motion: give its .amc files (each is read "
+                               "with the .asf beside it)")
     if suffix not in SUFFIXES:
-        raise InputError(path, f"unknown file type {suffix or '(no suffix)'!r}; "
-                               f"expected one of {', '.join(sorted(SUFFIXES))}")
+        what = OTHER_TYPES.get(suffix)
+        start = (f"{what} files ({suffix}) are not read by mocapfill" if what else
+                 f"unknown file type {suffix or '(no suffix)'!r}")
+        raise InputError(path, f"{start}; it reads {READS} (export the recording in one of these)")
     if SUFFIXES[suffix] == "csv":
         for fmt in CONTENT_FORMATS:
             if _module(fmt).looks_like(Path(path)):
@@ -36,13 +52,13 @@ def format_of(path) -> str:
 
 # formats told apart from a plain CSV by their content, in the order they are tried: each
 # module's looks_like(path) says whether a file is one
-CONTENT_FORMATS = ("trc", "qtm", "nexus")
+CONTENT_FORMATS = ("trc", "qtm", "nexus", "motive")
 
 
 def _module(fmt: str):
-    from . import bvh, c3d, csv, hdf5, nexus, opensim, qtm, trc
-    return {"c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5, "trc": trc, "qtm": qtm, "nexus": nexus,
-            "opensim": opensim}[fmt]
+    from . import amc, bvh, c3d, csv, hdf5, motive, nexus, opensim, qtm, trc
+    return {"amc": amc, "c3d": c3d, "csv": csv, "bvh": bvh, "hdf5": hdf5, "trc": trc, "qtm": qtm, "nexus": nexus,
+            "motive": motive, "opensim": opensim}[fmt]
 
 
 def read_manifest(path, required: tuple, what: str) -> list[dict]:
@@ -105,14 +121,23 @@ def check_rate(path, rate) -> None:
                                f"a misread time column or rate field")
 
 
-def read(path, rate: float | None = None) -> Recording:
-    """Read a recording. `rate` is used when the file does not say (CSV without a time column)."""
+# marker units a user can state with --units, and the factor to mm (what every method's physical
+# defaults are in: PredictMissingMarkers' 200-mm weight scale, local's PCA weights)
+UNITS_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+
+def read(path, rate: float | None = None, units: str | None = None, amc: str | None = None) -> Recording:
+    """Read a recording. `rate` is used when the file does not say (CSV without a time column),
+    and so are `units` (a plain CSV, a TRC without Units, a C3D without POINT:UNITS; else mm): a
+    file that states its units is read in those. `amc`: an AMC's angles (the default) or its
+    skeleton's joint positions ("positions", amc.py)."""
+    path = check_readable(path)  # a directory or a missing file is said so, whatever its suffix
     fmt = format_of(path)
-    path = check_readable(path)
     try:
         with warnings.catch_warnings():  # a numpy warning on a hostile file is no message for a user
             warnings.simplefilter("ignore", RuntimeWarning)
-            recording = _module(fmt).read(path, rate=rate)
+            recording = (_module(fmt).read(path, rate=rate, mode=amc or "angles") if fmt == "amc"
+                         else _module(fmt).read(path, rate=rate))
     except InputError:
         raise
     except MemoryError:
@@ -122,6 +147,11 @@ def read(path, rate: float | None = None) -> Recording:
     if recording.frames == 0:
         raise InputError(path, "holds no frames")
     check_rate(path, recording.rate)
+    if recording.units is None:
+        recording.units = units or "mm"
+        if units is None and recording.kind == "markers" and isinstance(recording.source, dict):
+            recording.source.setdefault("header_notes", []).append(
+                "the file does not state its units: read as mm (say otherwise with --units)")
     recording.path = str(path)
     recording.format = fmt
     return recording
@@ -148,6 +178,15 @@ def write(recording: Recording, path) -> None:
     if recording.format and fmt != recording.format and not {fmt, recording.format} <= text_formats:
         raise UsageError(f"{path}: cannot write a {recording.format} recording as {fmt}")
     write_bytes(path, _module(recording.format or fmt).encode(recording))
+
+
+def write_companions(recording: Recording, target) -> list[Path]:
+    """The files a written recording needs beside it to be read again (an AMC its ASF skeleton,
+    amc.skeleton_beside); returns those it wrote."""
+    if recording.format == "amc":
+        from . import amc
+        return amc.skeleton_beside(recording, Path(target))
+    return []
 
 
 def write_bytes(path, data: bytes) -> None:

@@ -113,13 +113,16 @@ def starts_with(path: Path, signature: str) -> bool:
     return head.lstrip(b"\xef\xbb\xbf").startswith(signature.encode())
 
 
-def text_lines(path: Path, what: str) -> list[str]:
-    """The file's lines with their endings, as UTF-8 text; one InputError otherwise."""
+def text_lines(path: Path, what: str, latin1: bool = False) -> list[str]:
+    """The file's lines with their endings, as UTF-8 text (with `latin1`, Latin-1 where it is not
+    UTF-8: byte for byte, so encode("latin-1") gives the file back); one InputError otherwise."""
     raw = path.read_bytes()
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
-        raise InputError(path, f"is not UTF-8 text (byte {exc.start})") from None
+        if not latin1:
+            raise InputError(path, f"is not UTF-8 text (byte {exc.start})") from None
+        text = raw.decode("latin-1")
     if "\x00" in text:
         raise InputError(path, f"contains NUL bytes: a binary file, not {what}")
     return text.splitlines(keepends=True)
@@ -131,17 +134,19 @@ def format_number(value: float) -> str:
     return "0" if text in ("-0", "") else text
 
 
-def encode_cells(recording, delimiter: str, leading: int, removed: str) -> bytes:
+def encode_cells(recording, delimiter: str, leading, removed: str) -> bytes:
     """The source's lines with only the changed cells of `recording` replaced (filled values with
     six decimals, values made missing by `removed`); the source must hold `lines`, `rows_at` and
-    `raw_cells` (each data row's cells as read), data starting `leading` cells in."""
+    `raw_cells` (each data row's cells as read), data starting `leading` cells in, or at the cells
+    `leading` lists (one per column of the recording)."""
+    at = (lambda c: leading + c) if isinstance(leading, int) else (lambda c: int(leading[c]))
     src = recording.source
     new, old = recording.values, recording.original
     changed = ~(np.isnan(new) & np.isnan(old)) & ~(new == old)
     rows = {}
     for r, c in zip(*np.nonzero(changed)):
         row = rows.setdefault(r, list(src["raw_cells"][r]))
-        row[leading + c] = removed if np.isnan(new[r, c]) else format_number(new[r, c])
+        row[at(c)] = removed if np.isnan(new[r, c]) else format_number(new[r, c])
     lines = list(src["lines"])
     for r, row in rows.items():
         i = src["rows_at"][r]

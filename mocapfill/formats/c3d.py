@@ -18,6 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..recording import Recording
+from ._points import is_virtual
 
 log = logging.getLogger(__name__)
 INT16_MAX = 32767
@@ -31,9 +32,9 @@ MODEL_OUTPUT_GROUPS = ("ANGLES", "FORCES", "MOMENTS", "POWERS", "SCALARS", "REAC
 def point_kinds(reader, labels: list[str]) -> list[str]:
     """Each point's kind: "model output" (listed in POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS
     or REACTIONS), "virtual" (computed from the markers: listed in another POINT:TYPE_GROUPS group
-    such as MODELED_MARKERS, a segment's origin and axis points (_axis_points), a joint centre *JC,
-    a centre of mass) or "marker". Names only: a model's other computed points (the Oxford foot
-    model's LArchHeight, LHE1, ...) are not told apart and count as markers."""
+    such as MODELED_MARKERS, or so named: _points.is_virtual) or "marker". A model's other
+    computed points (the Oxford foot model's LArchHeight, LHE1, ...) are not told apart by their
+    names and count as markers."""
     def listed(name):
         try:
             param = reader.get(f"POINT:{name}")
@@ -56,9 +57,7 @@ def point_kinds(reader, labels: list[str]) -> list[str]:
     for label, name in zip(labels, bare):
         if label in outputs or name in outputs:
             kinds.append("model output")
-        elif (label in virtual or name in virtual or name.upper().startswith(("CENTREOFMASS", "CENTEROFMASS"))
-              or (len(name) > 2 and name.endswith("JC"))
-              or _axis_points(present, name)):
+        elif label in virtual or name in virtual or is_virtual(name, present):
             kinds.append("virtual")
         else:
             kinds.append("marker")
@@ -78,17 +77,6 @@ def _point_labels(reader) -> list[str]:
         except Exception:  # not a string parameter: the labels end here
             break
     return labels
-
-
-def _axis_points(present: set[str], name: str) -> bool:
-    """Whether `name` is one of a segment's origin and axis points: PO/PA/PL/PP (Plug-in Gait) or
-    P0..P3 / P1..P3 beside a P (the Oxford foot model), all present."""
-    if len(name) < 3:
-        return False
-    stem, last = name[:-1], name[-1]
-    if last in "OALP" and all(stem + c in present for c in "OALP"):
-        return True
-    return last in "0123" and all(stem + c in present for c in "123") and (stem + "0" in present or stem in present)
 
 
 def _tolerant_reader(handle):
@@ -222,9 +210,9 @@ def read(path: Path, rate=None) -> Recording:
             raise InputError(path, f"holds no marker data: its {lay['points']} points are "
                                    f"{lay['model_outputs']} model outputs and {lay['virtual_points']} virtual points")
         point_rate = float(reader.point_rate)
-        units = "mm"
+        units = None  # not stated: formats.read takes --units, else mm
         try:
-            units = _text(reader.get("POINT:UNITS").string_value) or "mm"
+            units = _text(reader.get("POINT:UNITS").string_value) or None
         except Exception:
             pass
         events = _events(reader, point_rate, lay["first_frame"])

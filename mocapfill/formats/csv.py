@@ -109,7 +109,7 @@ def read(path: Path, rate=None) -> Recording:
     use_rate = file_rate if file_rate is not None else rate
     source = {"reader": "csv", "lines": lines, "rows_at": rows_at, "delimiter": delimiter, "raw_cells": raw_cells,
               "leading": leading, "has_header": header_tokens is not None}
-    return Recording(data, labels, use_rate, "mm", "markers", source=source)
+    return Recording(data, labels, use_rate, None, "markers", source=source)  # units: formats.read
 
 
 def _trailing_delimiter(header: list[str] | None, cells: list[list[str]]) -> bool:

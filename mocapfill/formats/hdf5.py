@@ -92,7 +92,7 @@ def read(path: Path, rate=None) -> Recording:
         if shape[1] != expected:
             raise InputError(path, f"/values has {shape[1]} columns for {len(labels)} labels of kind {kind}")
         file_rate = float(handle.attrs.get("rate", np.nan))
-        units = str(handle.attrs.get("units", "mm"))
+        units = str(handle.attrs["units"]) if "units" in handle.attrs else None
         joints = None
         if kind == "channels" and "joint_of_channel" in handle:
             joints = _strings(handle["joint_of_channel"])

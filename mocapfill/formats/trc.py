@@ -85,7 +85,7 @@ def read(path: Path, rate=None) -> Recording:
         time = numbers[:, 1]
         steps = np.diff(time[np.isfinite(time)])
         file_rate = float(1.0 / np.median(steps)) if steps.size and np.median(steps) > 0 else rate
-    units = header.get("Units", "mm") or "mm"
+    units = header.get("Units") or None  # not stated: formats.read takes --units, else mm
     source = {"reader": "trc", "lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "header_notes": notes}
     return Recording(data, labels, file_rate, units, "markers", source=source)
 

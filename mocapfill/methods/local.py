@@ -734,20 +734,27 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         pool = [float(np.mean(pooled[(i, n)])) if (i, n) in pooled else None for n in names]
         score = pool if weighting == "marker" and all(m is not None for m in pool) else own
         wander = [options[n][2] for n in names]
+        allowed = np.ones(len(names), bool)
         if any(m is None for m in score) and any(m is not None for m in wander):
             # some predictor has no pretend gap (a long gap): all are judged alike, by how far
             # their residuals wander over the observed window (a predictor scored worst by
             # default got half the weight beside a PCA off by 200 mm on 03_rolling)
             score = wander
-            if (i, s, e) in outgrown and ("rigid" in names or "template" in names):
+            not_regressions = np.array([n in ("rigid", "template", "repetitions") for n in names])
+            if (i, s, e) in outgrown and not_regressions.any():
                 # a gap longer than all the frames the marker is seen in nearby: a regression on
-                # the neighbours (pca, factors) extrapolates, the rigid frames do not (masked
-                # shared trials with a marker lost for its last 70-90 %: 102 mm with them, 68 without)
-                score = [m if n in ("rigid", "template") else np.inf for m, n in zip(score, names)]
+                # the neighbours (pca, factors) extrapolates, the rigid frames and the other
+                # repetitions do not (masked shared trials with a marker lost for its last
+                # 70-90 %: 102 mm with them, 68 without)
+                allowed = not_regressions
+                score = [m if ok else np.inf for m, ok in zip(score, allowed)]
         known = [m for m in score if m is not None]
         if known:  # a predictor that could not be scored gets the worst score of the others
             score = np.maximum([m if m is not None else max(known) for m in score], 1e-12)
-            w = (1.0 / score) / np.sum(1.0 / score)
+            inverse = np.where(np.isfinite(score), 1.0 / score, 0.0)
+            # every score infinite (the regressions ruled out beside rigid frames that could not
+            # be scored either): the weights were 0/0, NaN; the frames left count alike
+            w = inverse / inverse.sum() if inverse.sum() > 0 else allowed / allowed.sum()
         else:
             w = np.full(len(names), 1.0 / len(names))
         out[s:e, 3 * i:3 * i + 3] = np.tensordot(w, np.stack([options[n][0] for n in names]), axes=1)
@@ -810,11 +817,13 @@ class Local(Method):
     summary = ("Each gap from its surroundings: rigid-neighbour frame and weighted PCA, corrected to meet "
                "the data at both ends, weighted by their errors on nearby pretend gaps")
     reference = "rigid body fill; Gløersen & Federolf 2016 (PCA part); this tool's docs"
-    version = 5  # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing;
+    # 2: fills no marker could reach in time are dropped; 3: the line after a pass that fills nothing;
     # 4: no seam (ease_seams), the sd of a weighted fill with its predictors' errors correlated and
     # scaled with gap length where no pretend gap fits; opt-in template and shape; 5: the template
     # (a rigid group checked through the gap) and keep_shape on by default, predictors of long
-    # gaps weighed by their wander, no regression where a gap outgrows the frames its marker is seen in
+    # gaps weighed by their wander, no regression where a gap outgrows the frames its marker is seen in;
+    # 6: the PCA predictor's bases mapped by T^T (practitioners.pca_reconstruct), markers fitted in mm
+    version = 6
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)

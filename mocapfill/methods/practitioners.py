@@ -90,8 +90,11 @@ def pca_reconstruct(D: np.ndarray, distances: np.ndarray, weight_scale: float, m
     k = max(leading_components(sv, min_cum_sv), leading_components(sv0, min_cum_sv))
     V, V0 = V[:, :k], V0[:, :k]
     T = V.T @ V0
-    # only the gap columns are needed (and only their weights are sure to be non-zero)
-    reconstructed = ((M0 - mean0) * scale) @ V0 @ T @ V[gap_cols].T
+    # scores s0 on V0 are the vector s0 V0^T, whose scores on V are s0 V0^T V = s0 T^T: T^T, not
+    # T (with T, flipping the sign of a component, which PCA leaves arbitrary, changed the fill:
+    # 0.4 mm on gait-header.csv under a 1e-13 perturbation of the data). Only the gap columns
+    # are needed (and only their weights are sure to be non-zero)
+    reconstructed = ((M0 - mean0) * scale) @ V0 @ T.T @ V[gap_cols].T
     out = D.copy()
     out[:, gap_cols] = reconstructed / scale[gap_cols] + mean[gap_cols]
     return out
@@ -187,6 +190,7 @@ class PMM(Method):
     name = "pmm"
     summary = "Weighted-PCA reconstruction from marker intercorrelations (Gløersen & Federolf 2016, PredictMissingMarkers)"
     reference = "Gløersen & Federolf, PLoS ONE 11(3): e0152616, 2016"
+    version = 2  # 2: scores mapped between the two PCA bases by T^T (sign-invariant); fitted in mm
     single_trial = True
 
     def __init__(self, weight_scale: float = 200.0, mm_weight: float = 0.02, distal_threshold: float = 0.5,
