@@ -157,6 +157,7 @@ def test_gaussian_chain_smoother_against_the_dense_inverse(full):
     diag, off, rhs = random_chain(rng, full=full)
     T, B, K = rhs.shape
     mean, cov, cross, logdet = gaussian_chain.smooth(diag, off, rhs)
+    full_cross = gaussian_chain.smooth(diag, off, rhs, full_cross=True)[2]
     for b in range(B):
         J = dense_chain(diag, off, b)
         Sigma = np.linalg.inv(J)
@@ -165,6 +166,8 @@ def test_gaussian_chain_smoother_against_the_dense_inverse(full):
             np.testing.assert_allclose(cov[t, b], Sigma[t * K:(t + 1) * K, t * K:(t + 1) * K], atol=1e-12)
             if t < T - 1:
                 np.testing.assert_allclose(cross[t, b], np.diag(Sigma[t * K:(t + 1) * K, (t + 1) * K:(t + 2) * K]),
+                                           atol=1e-12)
+                np.testing.assert_allclose(full_cross[t, b], Sigma[t * K:(t + 1) * K, (t + 1) * K:(t + 2) * K],
                                            atol=1e-12)
         assert abs(logdet[b] - np.linalg.slogdet(J)[1]) < 1e-10
 

@@ -164,4 +164,4 @@ def names() -> list[str]:
 
 
 def _load_all():
-    from . import interpolation, lowrank, practitioners, local, gpfactor, sparseloadings, autoregressive, tensor_gibbs  # noqa: F401,I001  (registration order = listing order)
+    from . import interpolation, lowrank, practitioners, lds, local, gpfactor, sparseloadings, autoregressive, tensor_gibbs  # noqa: F401,I001  (registration order = listing order)

@@ -29,7 +29,13 @@ def _left(off, X):
     """off^T X for the coupling block (X [B, K] or [B, K, K])."""
     if off.ndim == 2:
         return off[:, :, None] * X if X.ndim == 3 else off * X
-    return np.einsum("blk,bl...->bk...", off, X)
+    offT = off.transpose(0, 2, 1)
+    return offT @ X if X.ndim == 3 else _mv(offT, X)
+
+
+def _mv(M, x):
+    """M x for M [B, K, K], x [B, K] (matmul: einsum's overhead dominated these small products)."""
+    return (M @ x[..., None])[..., 0]
 
 
 def _right(X, off):
@@ -48,7 +54,7 @@ def _forward(diag, offdiag, rhs):
     for t in range(T):
         if t:
             S = diag[t] - _left(offdiag, _right(P[t - 1], offdiag))
-            g[t] = rhs[t] - _left(offdiag, np.einsum("bkl,bl->bk", P[t - 1], g[t - 1]))
+            g[t] = rhs[t] - _left(offdiag, _mv(P[t - 1], g[t - 1]))
         else:
             S = diag[0]
             g[0] = rhs[0]
@@ -63,25 +69,25 @@ def _coupled(offdiag, x):
     """J_(t,t+1) x_(t+1) for x [B, K]."""
     if offdiag.ndim == 2:
         return offdiag * x
-    return np.einsum("bkl,bl->bk", offdiag, x)
+    return _mv(offdiag, x)
 
 
-def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray):
+def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: bool = False):
     """Means [T, B, K], marginal covariances [T, B, K, K], the diagonals of Cov(x_t, x_(t+1))
-    [T-1, B, K] and log|J| [B]."""
+    [T-1, B, K] (with `full_cross` the whole blocks [T-1, B, K, K]) and log|J| [B]."""
     T = diag.shape[0]
     P, _, g, logdet = _forward(diag, offdiag, rhs)
     mean = np.empty_like(rhs)
     cov = np.empty_like(diag)
-    cross = np.empty((max(T - 1, 0),) + rhs.shape[1:])
-    mean[T - 1] = np.einsum("bkl,bl->bk", P[T - 1], g[T - 1])
+    cross = np.empty((max(T - 1, 0),) + (diag.shape[1:] if full_cross else rhs.shape[1:]))
+    mean[T - 1] = _mv(P[T - 1], g[T - 1])
     cov[T - 1] = P[T - 1]
     for t in range(T - 2, -1, -1):
-        mean[t] = np.einsum("bkl,bl->bk", P[t], g[t] - _coupled(offdiag, mean[t + 1]))
+        mean[t] = _mv(P[t], g[t] - _coupled(offdiag, mean[t + 1]))
         G = -_right(P[t], offdiag)               # the smoother gain -S_t^-1 J_(t,t+1)
         C = G @ cov[t + 1]                       # Cov(x_t, x_(t+1))
         cov[t] = P[t] + C @ G.transpose(0, 2, 1)
-        cross[t] = np.einsum("bkk->bk", C)
+        cross[t] = C if full_cross else np.einsum("bkk->bk", C)
     return mean, cov, cross, logdet
 
 
@@ -95,6 +101,6 @@ def sample(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, rng: np.rando
     for t in range(T - 1, -1, -1):
         target = g[t] if t == T - 1 else g[t] - _coupled(offdiag, x[t + 1])
         # L^-T eps has covariance (L L^T)^-1 = S_t^-1
-        x[t] = np.einsum("bkl,bl->bk", P[t], target) + np.linalg.solve(chol[t].transpose(0, 2, 1),
+        x[t] = _mv(P[t], target) + np.linalg.solve(chol[t].transpose(0, 2, 1),
                                                                        noise[t][..., None])[..., 0]
     return x

@@ -1,0 +1,230 @@
+"""`lds`: a linear dynamical system fitted by EM to one trial's observed entries, its smoother
+filling every gap (DynaMMo, Li, McCann, Pollard & Faloutsos, KDD 2009, without its bone
+constraints).
+
+    x_1 ~ N(m0, V0),   x_t = A x_(t-1) + N(0, Q),   y_t = C x_t + mu + N(0, diag(r))
+
+A hidden state of K dimensions generates every coordinate (the markers' spatial correlation) and
+evolves by A (their dynamics); only the observed entries of y_t enter, so no frame needs to be
+complete and a frame with every marker missing (a black-out) is filled from the dynamics on both
+sides. The posterior of y at a missing entry is the fill and its variance (C V_t C^T + r).
+
+- E step: the posterior over x_1..x_T is a Gaussian chain (gaussian_chain.py): precision blocks
+  J_tt = C^T diag(o_t / r) C + (V0^-1 at t = 1, else Q^-1) + (A^T Q^-1 A before T), coupling
+  J_(t,t+1) = -A^T Q^-1, information h_t = C^T diag(o_t / r) (y_t - mu) (+ V0^-1 m0 at t = 1),
+  o_t the observed entries of frame t. One forward elimination and one RTS pass give the means,
+  covariances and lag-one covariances, and log|J|.
+- The log-likelihood of the observed entries, from the same quantities:
+      log p(y_o) = -1/2 sum_t [(y_o - mu_o)^T R_o^-1 (y_o - mu_o) + n_t log 2 pi + log|R_o|]
+                   - 1/2 m0^T V0^-1 m0 - 1/2 log|V0| - (T-1)/2 log|Q| + 1/2 h^T J^-1 h - 1/2 log|J|
+  (the integral over x of prior times likelihood in information form); EM never lowers it (a test).
+- M step (Ghahramani & Hinton 1996, with missing entries per coordinate): m0, V0 from x_1; A, Q
+  from the smoothed moments; each coordinate's row [c_d, mu_d] by least squares over the frames
+  where it is observed, with the state's covariance, and r_d its expected residual there. Each
+  is the exact maximiser given the moments (r floored at 1e-6 of the data's variance).
+- State dimension K: by default the principal components of the (linearly bridged) trial that
+  reach 99.5 % of its variance, at most 32 (`state_dim` fixes it); the dynamics A are learned.
+- Coordinates: by default in the body's frame (bodyframe.py: the trial's centre and heading
+  removed, estimated from the observed markers, mapped back exactly), where the dynamics are
+  those of the body rather than of its walk across the room; `frame="lab"` fits as recorded.
+Cost: O(T (K^3 + K^2 D)) per iteration, linear in the trial's length.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .. import bodyframe
+from . import Completion, Method, gaussian_chain
+
+LOG_2PI = np.log(2.0 * np.pi)
+NOISE_FLOOR = 1e-6  # r_d >= this times the data's variance (a coordinate explained exactly: r -> 0)
+
+
+@dataclasses.dataclass
+class LDSParams:
+    A: np.ndarray    # [K, K]
+    Q: np.ndarray    # [K, K]
+    C: np.ndarray    # [D, K]
+    mu: np.ndarray   # [D]
+    r: np.ndarray    # [D] observation noise variances
+    m0: np.ndarray   # [K]
+    V0: np.ndarray   # [K, K]
+
+
+@dataclasses.dataclass
+class Posterior:
+    mean: np.ndarray   # [T, K]
+    cov: np.ndarray    # [T, K, K]
+    cross: np.ndarray  # [T-1, K, K] Cov(x_t, x_(t+1))
+    loglik: float      # log p(observed entries)
+
+
+def _inv(M: np.ndarray) -> np.ndarray:
+    M = 0.5 * (M + M.T)
+    return np.linalg.inv(M)
+
+
+def e_step(p: LDSParams, Y: np.ndarray, seen: np.ndarray) -> Posterior:
+    """The posterior over the states given the observed entries of Y [T, D] (seen: bool)."""
+    T, D = Y.shape
+    K = p.A.shape[0]
+    w = seen / p.r[None, :]                                   # [T, D] o_t / r
+    resid = np.where(seen, Y - p.mu, 0.0)
+    G = (w @ (p.C[:, :, None] * p.C[:, None, :]).reshape(D, K * K)).reshape(T, K, K)  # C^T diag(o/r) C
+    b = (w * resid) @ p.C                                    # [T, K]
+    Qi, V0i = _inv(p.Q), _inv(p.V0)
+    AtQi = p.A.T @ Qi
+    diag = G + Qi[None]
+    diag[0] += V0i - Qi
+    diag[:-1] += AtQi @ p.A
+    rhs = b.copy()
+    rhs[0] += V0i @ p.m0
+    mean, cov, cross, logdet = gaussian_chain.smooth(diag[:, None], -AtQi[None], rhs[:, None], full_cross=True)
+    mean, cov, cross = mean[:, 0], cov[:, 0], cross[:, 0]
+    n_seen = seen.sum()
+    quad = float((w * resid ** 2).sum())
+    log_r = float((seen * np.log(p.r)[None, :]).sum())
+    _, logdet_V0 = np.linalg.slogdet(p.V0)
+    _, logdet_Q = np.linalg.slogdet(p.Q)
+    loglik = (-0.5 * (quad + n_seen * LOG_2PI + log_r) - 0.5 * p.m0 @ V0i @ p.m0 - 0.5 * logdet_V0
+              - 0.5 * (T - 1) * logdet_Q + 0.5 * float((rhs * mean).sum()) - 0.5 * float(logdet[0]))
+    return Posterior(mean, cov, cross, float(loglik))
+
+
+def m_step(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float) -> LDSParams:
+    """The parameters that maximise the expected complete-data log-likelihood."""
+    T, D = Y.shape
+    mean, cov = post.mean, post.cov
+    K = mean.shape[1]
+    second = cov + mean[:, :, None] * mean[:, None, :]               # E[x_t x_t^T]
+    lag = post.cross.transpose(0, 2, 1) + mean[1:, :, None] * mean[:-1, None, :]  # E[x_(t+1) x_t^T]
+    m0, V0 = mean[0].copy(), _sym(cov[0]) + 1e-9 * np.eye(K)
+    before = second[:-1].sum(axis=0)
+    A = np.linalg.solve(before.T, lag.sum(axis=0).T).T               # sum E[x_(t+1) x_t^T] (sum E[x_t x_t^T])^-1
+    Q = (second[1:].sum(axis=0) - A @ lag.sum(axis=0).T) / max(T - 1, 1)
+    Q = _sym(Q)
+    # each coordinate's [c_d, mu_d] over the frames where it is observed (the state padded with 1)
+    aug = np.empty((T, K + 1, K + 1))
+    aug[:, :K, :K], aug[:, :K, K], aug[:, K, :K], aug[:, K, K] = second, mean, mean, 1.0
+    o = seen.astype(float)
+    S = (o.T @ aug.reshape(T, -1)).reshape(D, K + 1, K + 1)
+    y0 = np.where(seen, Y, 0.0)
+    u = np.concatenate([y0.T @ mean, y0.sum(axis=0)[:, None]], axis=1)   # [D, K+1]
+    coef = np.linalg.solve(S + 1e-12 * np.eye(K + 1)[None], u[..., None])[..., 0]
+    n = np.maximum(o.sum(axis=0), 1.0)
+    r = ((y0 ** 2).sum(axis=0) - (coef * u).sum(axis=1)) / n
+    return LDSParams(A, Q, coef[:, :K], coef[:, K], np.maximum(r, floor), m0, V0)
+
+
+def _sym(M):
+    return 0.5 * (M + M.T)
+
+
+def initial(Y: np.ndarray, seen: np.ndarray, K: int | None, floor: float) -> LDSParams:
+    """A start from the PCA of the trial with its gaps bridged by straight lines: C the leading
+    axes, the states their scores, A and Q by least squares on the scores, r the residual."""
+    T, D = Y.shape
+    Z = bridged(Y, seen)
+    mu = Z.mean(axis=0)
+    U, s, Vt = np.linalg.svd(Z - mu, full_matrices=False)
+    if K is None:
+        share = np.cumsum(s ** 2) / max((s ** 2).sum(), 1e-300)
+        K = int(min(np.searchsorted(share, 0.995) + 1, 32, D, max(T - 1, 1)))
+    K = max(1, min(K, len(s)))
+    C = Vt[:K].T
+    x = (Z - mu) @ C
+    A = np.linalg.lstsq(x[:-1], x[1:], rcond=None)[0].T if T > 1 else np.eye(K)
+    step = x[1:] - x[:-1] @ A.T
+    Q = _sym(np.cov(step.T).reshape(K, K)) + 1e-6 * np.eye(K) * max(np.var(x), 1e-12) if T > 2 else np.eye(K)
+    r = np.maximum(np.var(Z - mu - x @ C.T, axis=0), floor)
+    return LDSParams(A, Q, C, mu, r, x[0].copy(), _sym(np.cov(x.T).reshape(K, K)) + 1e-6 * np.eye(K))
+
+
+def bridged(Y: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """Each coordinate's gaps bridged by straight lines (held at the ends); 0 if never seen."""
+    out = np.where(seen, Y, 0.0)
+    frames = np.arange(len(Y))
+    for d in np.flatnonzero(~seen.all(axis=0)):
+        known = seen[:, d]
+        if known.any():
+            out[~known, d] = np.interp(frames[~known], frames[known], Y[known, d])
+    return out
+
+
+def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_iter: int = 100,
+            tol: float = 1e-6) -> tuple[LDSParams, Posterior, list[float]]:
+    """EM from `initial` until the log-likelihood's relative gain is below `tol`. Returns the
+    parameters, the posterior under them, and the log-likelihood per iteration."""
+    floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
+    params = initial(Y, seen, state_dim, floor)
+    post = e_step(params, Y, seen)
+    trace = [post.loglik]
+    for _ in range(max_iter):
+        params = m_step(Y, seen, post, floor)
+        post = e_step(params, Y, seen)
+        trace.append(post.loglik)
+        if abs(trace[-1] - trace[-2]) <= tol * abs(trace[-2]):
+            break
+    return params, post, trace
+
+
+def predict(p: LDSParams, post: Posterior) -> tuple[np.ndarray, np.ndarray]:
+    """The posterior mean [T, D] of every coordinate and its variance (C V_t C^T + r)."""
+    mean = post.mean @ p.C.T + p.mu
+    variance = np.einsum("dk,tkl,dl->td", p.C, post.cov, p.C) + p.r[None, :]
+    return mean, variance
+
+
+class LDS(Method):
+    name = "lds"
+    summary = ("Linear dynamical system fitted by EM to the observed entries, gaps and black-outs filled by its "
+               "smoother (DynaMMo)")
+    reference = "Li, McCann, Pollard & Faloutsos, KDD 2009 (DynaMMo); Ghahramani & Hinton 1996"
+    version = 1
+    single_trial = True
+    independent_sequences = True
+    has_variance = True
+
+    def __init__(self, state_dim: int = 0, max_iter: int = 100, tol: float = 1e-6, frame: str = "body"):
+        if int(state_dim) != state_dim or state_dim < 0:
+            raise ValueError("state_dim must be a whole number >= 0 (0: chosen from the trial's variance)")
+        if int(max_iter) != max_iter or max_iter < 1:
+            raise ValueError("max_iter must be a whole number >= 1")
+        if not tol > 0:
+            raise ValueError("tol must be > 0")
+        if frame not in ("body", "lab"):
+            raise ValueError("frame must be body or lab")
+        self.state_dim, self.max_iter, self.tol, self.frame = int(state_dim), int(max_iter), float(tol), frame
+
+    def _fit(self, Y, rng, context):
+        N, T, D = Y.shape
+        mean, var = Y.copy(), np.zeros_like(Y)
+        trace, dims, iterations = [], [], []
+        markers = context.kind == "markers" and D % 3 == 0
+        for n in range(N):
+            seen = ~np.isnan(Y[n])
+            if seen.all():
+                continue
+            data = context.to_data(Y[n])
+            frame = bodyframe.estimate(data, smooth=1) if markers and self.frame == "body" else None
+            X = frame.to_body(data) if frame is not None else data
+            scale = float(np.nanstd(X)) or 1.0
+            centre = np.nanmean(X, axis=0)
+            centre = np.where(np.isfinite(centre), centre, 0.0)
+            Z = np.where(seen, (X - centre) / scale, 0.0)
+            params, post, lik = fit_lds(Z, seen, self.state_dim or None, self.max_iter, self.tol)
+            z_mean, z_var = predict(params, post)
+            X_fill = z_mean * scale + centre
+            X_var = z_var * scale ** 2
+            if frame is not None:
+                X_fill, X_var = frame.to_lab(X_fill), frame.variance_to_lab(X_var)
+            mean[n] = context.from_data(X_fill)
+            var[n] = X_var / context.units_per_value ** 2
+            trace.append(lik)
+            dims.append(params.A.shape[0])
+            iterations.append(len(lik) - 1)
+        info = {"state_dim": dims, "iterations": max(iterations, default=0),
+                "converged": all(i < self.max_iter for i in iterations)}
+        return Completion(mean=mean, variance=var, trace=trace[0] if len(trace) == 1 else [], info=info)

@@ -1,0 +1,128 @@
+"""`lds` (methods/lds.py) the strong way: its smoother and likelihood against the dense Gaussian,
+EM never lowering the likelihood, recovery of a known LDS from data drawn from it, and the fill
+of a black-out from the dynamics."""
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from mocapfill import formats, methods, pipeline
+from mocapfill.methods import lds
+
+from conftest import fixture
+
+
+def known_lds(rng, T=300, K=4, D=9, noise=0.01):
+    """Two damped rotations (a known spectrum) seen through a random C, and a draw from it."""
+    def rotation(angle, radius):
+        return radius * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    A = np.zeros((K, K))
+    A[:2, :2], A[2:, 2:] = rotation(0.15, 0.99), rotation(0.05, 0.97)
+    p = lds.LDSParams(A=A, Q=0.02 * np.eye(K), C=rng.normal(size=(D, K)), mu=rng.normal(size=D),
+                      r=noise * np.ones(D), m0=np.zeros(K), V0=np.eye(K))
+    x = np.zeros((T, K))
+    x[0] = rng.multivariate_normal(p.m0, p.V0)
+    for t in range(1, T):
+        x[t] = A @ x[t - 1] + rng.multivariate_normal(np.zeros(K), p.Q)
+    Y = x @ p.C.T + p.mu + rng.normal(size=(T, D)) * np.sqrt(noise)
+    return p, Y
+
+
+def test_smoother_and_likelihood_equal_the_dense_gaussian_conditional():
+    rng = np.random.default_rng(0)
+    p, Y = known_lds(rng, T=30, K=3 + 1, D=5)
+    seen = rng.random(Y.shape) > 0.3
+    seen[8:12] = False  # a black-out
+    post = lds.e_step(p, np.where(seen, Y, 0.0), seen)
+    T, K = post.mean.shape
+    # the joint Gaussian of all states and observations, built directly
+    P = [p.V0]
+    for _ in range(1, T):
+        P.append(p.A @ P[-1] @ p.A.T + p.Q)
+    Sx = np.zeros((T * K, T * K))
+    for s in range(T):
+        for t in range(s, T):
+            block = np.linalg.matrix_power(p.A, t - s) @ P[s]
+            Sx[t * K:(t + 1) * K, s * K:(s + 1) * K] = block
+            Sx[s * K:(s + 1) * K, t * K:(t + 1) * K] = block.T
+    mx = np.concatenate([np.linalg.matrix_power(p.A, t) @ p.m0 for t in range(T)])
+    H = np.kron(np.eye(T), p.C)
+    Sy = H @ Sx @ H.T + np.kron(np.eye(T), np.diag(p.r))
+    my = H @ mx + np.tile(p.mu, T)
+    o = seen.ravel()
+    Soo = Sy[np.ix_(o, o)]
+    assert post.loglik == pytest.approx(multivariate_normal(my[o], Soo).logpdf(Y.ravel()[o]), abs=1e-8)
+    gain = Sx @ H.T[:, o] @ np.linalg.inv(Soo)
+    mean = mx + gain @ (Y.ravel()[o] - my[o])
+    cov = Sx - gain @ H[o] @ Sx
+    np.testing.assert_allclose(post.mean.ravel(), mean, atol=1e-10)
+    for t in range(T):
+        np.testing.assert_allclose(post.cov[t], cov[t * K:(t + 1) * K, t * K:(t + 1) * K], atol=1e-10)
+        if t < T - 1:
+            np.testing.assert_allclose(post.cross[t], cov[t * K:(t + 1) * K, (t + 1) * K:(t + 2) * K], atol=1e-10)
+    # and the predicted observations: their dense conditional means and variances
+    y_mean, y_var = lds.predict(p, post)
+    cond = my + Sy[:, o] @ np.linalg.solve(Soo, Y.ravel()[o] - my[o])
+    var = np.diag(Sy - Sy[:, o] @ np.linalg.solve(Soo, Sy[o]))
+    np.testing.assert_allclose(y_mean.ravel()[~o], cond[~o], atol=1e-9)
+    np.testing.assert_allclose(y_var.ravel()[~o], var[~o], atol=1e-9)
+
+
+def test_em_never_lowers_the_likelihood_and_recovers_a_known_lds():
+    rng = np.random.default_rng(1)
+    truth, Y = known_lds(rng, T=600)
+    seen = rng.random(Y.shape) > 0.2
+    seen[200:230] = False
+    params, post, trace = lds.fit_lds(np.where(seen, Y, 0.0), seen, state_dim=4, max_iter=200, tol=1e-10)
+    steps = np.diff(trace)
+    assert (steps >= -1e-7 * np.abs(np.array(trace[1:]))).all() and trace[-1] > trace[0]
+    # the state is known up to a change of basis: A's spectrum is what can be recovered
+    found = np.sort_complex(np.linalg.eigvals(params.A))
+    expected = np.sort_complex(np.linalg.eigvals(truth.A))
+    assert np.abs(found - expected).max() < 0.02, (found, expected)
+    ratio = params.r / truth.r  # the noise per coordinate: 480 observations each
+    assert abs(np.median(ratio) - 1) < 0.1 and (np.abs(np.log(ratio)) < np.log(2)).all(), ratio
+    # the fitted model fills the missing entries about as well as the true one does
+    oracle = lds.predict(truth, lds.e_step(truth, np.where(seen, Y, 0.0), seen))[0]
+    fitted = lds.predict(params, post)[0]
+    def err(m):
+        return np.sqrt(np.mean((m - Y)[~seen] ** 2))
+    assert err(fitted) < 1.15 * err(oracle), (err(fitted), err(oracle))
+
+
+def test_a_black_out_is_filled_from_the_dynamics():
+    """Markers on circles (an exact LDS) lose every coordinate for half a second: the fill
+    follows the circles, where the straight line across cuts through them."""
+    rng = np.random.default_rng(2)
+    T, M = 420, 8
+    t = np.arange(T) / 120.0
+    phase, radius = rng.uniform(0, 2 * np.pi, M), rng.uniform(100, 300, M)
+    X = np.zeros((T, 3 * M))
+    for m in range(M):
+        X[:, 3 * m] = radius[m] * np.cos(2 * np.pi * 0.8 * t + phase[m])
+        X[:, 3 * m + 1] = radius[m] * np.sin(2 * np.pi * 0.8 * t + phase[m])
+        X[:, 3 * m + 2] = 1000 + 50 * np.sin(2 * np.pi * 1.6 * t + phase[m])
+    X += rng.normal(size=X.shape)
+    damaged = X.copy()
+    damaged[200:260] = np.nan
+    from mocapfill.recording import Recording
+    rec = Recording(damaged, [f"M{m}" for m in range(M)], 120.0, "mm", "markers")
+    done = pipeline.complete([rec], [damaged], methods.get("lds")(frame="lab"), np.random.default_rng(0),
+                             pipeline.Processing())
+    line = lds.bridged(X, ~np.isnan(damaged))
+    fill_error = np.sqrt(np.mean((done.values[0] - X)[200:260] ** 2))
+    line_error = np.sqrt(np.mean((line - X)[200:260] ** 2))
+    assert fill_error < 3.0 < 30.0 < line_error, (fill_error, line_error)
+    sd = done.sd[0][200:260]
+    assert np.mean(np.abs(done.values[0] - X)[200:260] <= 2 * sd) > 0.8  # its sd covers the truth
+
+
+def test_lds_repairs_a_real_trial_keeping_observed_values():
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    damaged = rec.values.copy()
+    damaged[50:80, :12] = np.nan
+    done = pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=10), np.random.default_rng(0),
+                             pipeline.Processing())
+    seen = ~np.isnan(damaged)
+    assert np.array_equal(done.values[0][seen], damaged[seen]) and not np.isnan(done.values[0]).any()
+    assert (done.sd[0][~seen] > 0).all() and (done.sd[0][seen] == 0).all()
+    assert np.sqrt(np.mean((done.values[0] - rec.values)[~seen] ** 2)) < 20.0
