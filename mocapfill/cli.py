@@ -30,7 +30,15 @@ def expand_paths(files: tuple[str, ...]) -> list[str]:
     paths = []
     for f in files:
         if f == "-":
-            paths += [line.strip() for line in sys.stdin.read().splitlines() if line.strip()]
+            raw = sys.stdin.buffer.read()
+            try:
+                text = raw.decode("utf-8")
+            except UnicodeDecodeError:
+                text = None
+            if text is None or "\x00" in text:
+                raise UsageError("standard input holds data, not a list of paths: '-' reads file names, one per "
+                                 "line (give a recording by its path)")
+            paths += [line.strip() for line in text.splitlines() if line.strip()]
         else:
             paths.append(f)
     if not paths:
@@ -43,7 +51,7 @@ class Progress:
 
     def __init__(self, what: str):
         self.what, self.start = what, time.time()
-        self.enabled = sys.stderr.isatty()
+        self.enabled = sys.stderr.isatty() and not QUIET["on"]
 
     def __call__(self, done: int, total: int):
         if not self.enabled:
@@ -90,6 +98,10 @@ class Group(click.Group):
             _fail(f"{exc}; rerun with MOCAPFILL_DEBUG=1 for the traceback", EXIT_PARTIAL)
         except KeyboardInterrupt:
             _fail("interrupted", 130)
+        except BrokenPipeError:  # the reader stopped early (| head): quietly, as other tools do
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            sys.exit(0)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException, SystemExit):
             raise
         except Exception as exc:  # a bug: still one line, the traceback only on request
@@ -99,12 +111,39 @@ class Group(click.Group):
                   f"rerun with MOCAPFILL_DEBUG=1 for the traceback", EXIT_PARTIAL)
 
 
+QUIET = {"on": False}  # -q: no progress bars and no per-file lines (errors and results still)
+
+
+def _verbosity(ctx, param, value):
+    if value and param.name == "verbose":
+        _configure(True)
+    elif value and param.name == "quiet":
+        QUIET["on"] = True
+    return value
+
+
+def verbosity_options(f):
+    """-v and -q, before or after the subcommand."""
+    f = click.option("-q", "--quiet", is_flag=True, expose_value=False, callback=_verbosity, is_eager=True,
+                     help="Print no progress and no per-file lines (errors still go to stderr).")(f)
+    return click.option("-v", "--verbose", is_flag=True, expose_value=False, callback=_verbosity, is_eager=True,
+                        help="Log what the methods do.")(f)
+
+
 @click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="mocapfill")
 @click.option("-v", "--verbose", is_flag=True, help="Log what the methods do.")
-def main(verbose):
-    """Find and fill the gaps in motion-capture recordings (C3D, CSV, BVH, HDF5)."""
-    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+@click.option("-q", "--quiet", is_flag=True, help="Print no progress and no per-file lines (errors still go to stderr).")
+def main(verbose, quiet):
+    """Find and fill the gaps in motion-capture recordings (C3D, CSV, BVH, TRC, Nexus, QTM, Motive, OpenSim,
+    ASF/AMC, HDF5). FILE... may be `-`: the paths are then read from standard input, one per line."""
+    QUIET["on"] = quiet
+    _configure(verbose)
+
+
+def _configure(verbose: bool) -> None:
+    logging.basicConfig(level=logging.INFO if verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s",
+                        force=True)
     # library warnings (numpy's RuntimeWarnings, a C3D package's notes) are no message for a user:
     # logged with -v, silent otherwise, here and in worker processes (which read PYTHONWARNINGS)
     logging.captureWarnings(True)
@@ -112,6 +151,9 @@ def main(verbose):
     if not verbose:
         warnings.simplefilter("ignore")
         os.environ["PYTHONWARNINGS"] = "ignore"
+    else:  # -v after the subcommand undoes the group's quiet default
+        warnings.simplefilter("default")
+        os.environ.pop("PYTHONWARNINGS", None)
 
 
 def _check_rate(ctx, param, value):
@@ -145,14 +187,16 @@ def processing_options(f):
                           "(centre and heading removed, estimated from the observed markers).")(f)
     f = click.option("--fps", type=float, default=None, help="Internal rate the segments are resampled to first.")(f)
     f = click.option("--length", type=int, default=None, help="Fixed sequence length T (default: the mean).")(f)
-    f = click.option("--overlap", type=float, default=0.0, show_default=True,
-                     help="Fraction of a segment shared with the next one (blended on the way back).")(f)
+    f = click.option("--overlap", type=float, default=None,
+                     help="Fraction of a segment shared with the next one, blended on the way back (benchmark "
+                          "default 0; repair default with a joint method 0.5).")(f)
     f = click.option("--segment-seconds", type=float, default=None,
                      help="Cut long trials into segments of this many seconds (benchmark default: one file, one sequence; repair default with a joint method: 2 s segments, overlap 0.5, 30 fps).")(f)
     return f
 
 
 @main.command()
+@verbosity_options
 @click.argument("files", nargs=-1, required=True)
 @click.option("--json", "as_json", is_flag=True, help="One JSON document instead of a table.")
 @rate_option
@@ -202,15 +246,19 @@ def info(files, as_json, rate, units, amc):
 
 
 @main.command()
+@verbosity_options
 @click.argument("files", nargs=-1, required=True)
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output directory.")
 @click.option("--ratio", type=float, required=True, help="Fraction of each damaged unit's frames to remove.")
-@click.option("--algorithm", type=click.Choice(["1", "2"]), default="1", show_default=True)
+@click.option("--algorithm", type=click.Choice(["1", "2"]), default="1", show_default=True,
+              help="The thesis's damage: 1, gaps splitting the ratio in uniform shares, one per box; 2, Poisson(lam) "
+                   "gaps of about equal length placed at random.")
 @click.option("--lam", type=float, default=2.0, show_default=True, help="Poisson intensity of the number of gaps.")
 @click.option("--unit", type=click.Choice(["marker", "channel", "frame"]), default="marker", show_default=True)
 @click.option("--segment-seconds", type=float, default=None, help="Apply the algorithm within consecutive segments.")
 @click.option("--units-frac", type=float, default=1.0, show_default=True, help="Fraction of the units to damage.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the damage and the fits (repairs are also seeded from each file's bytes).")
 @rate_option
 def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_frac, seed, rate, units):
     """Damage complete recordings (thesis Algorithm 1 or 2) and keep the truth in <stem>.truth.h5."""
@@ -220,6 +268,8 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
     results = run(expand_paths(files), out_dir, options)
     failed = [r for r in results if r["status"] != "ok"]
     for r in results:
+        if r["status"] == "ok" and QUIET["on"]:
+            continue
         if r["status"] == "ok":
             click.echo(f"{r['input']} -> {r['output']}: removed {r['removed']} values "
                        f"({100 * r['removed_fraction']:.1f}% of the observed), truth in {r['truth']}")
@@ -230,12 +280,14 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 
 
 @main.command()
+@verbosity_options
 @click.argument("files", nargs=-1, required=True)
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output directory.")
 @click.option("--method", default=None, help="A name from `mocapfill methods` (default: local).")
 @click.option("--param", "params", multiple=True, metavar="KEY=VALUE", help="A hyper-parameter of the method.")
 @processing_options
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the damage and the fits (repairs are also seeded from each file's bytes).")
 @click.option("--jobs", type=int, default=1, show_default=True,
               help="Local processes fitting groups (marker sets, or files with --per-file or a single-trial method).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
@@ -256,15 +308,16 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, frame, cycles, seed, jobs,
            scheduler, common_markers, per_file, skip_existing, max_sd, no_plots, validate, max_gap, ends, rate, units):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
-    from . import pipeline
     from .repair import DEFAULT_METHOD, REPAIR_PROCESSING, RepairOptions, estimate_text, run
     if jobs < 1:
         raise UsageError("--jobs must be at least 1")
-    given = (segment_seconds, length, fps) != (None, None, None) or overlap != 0.0
     import dataclasses
     from . import cycles as cycles_module
     cycles_module.parse(cycles)  # a malformed spec stops here, before any file is read
-    processing = pipeline.Processing(segment_seconds, overlap, length, fps) if given else REPAIR_PROCESSING
+    # an option given replaces only its own default (giving --fps alone once reset the segments too)
+    given = {k: v for k, v in (("segment_seconds", segment_seconds), ("overlap", overlap), ("length", length),
+                               ("fps", fps)) if v is not None}
+    processing = dataclasses.replace(REPAIR_PROCESSING, **given)
     options = RepairOptions(method=method or DEFAULT_METHOD, params=tuple(parse_params(params)),
                             processing=dataclasses.replace(processing, frame=frame), cycles=cycles,
                             seed=seed, rate=rate, units=units, common_markers=common_markers, per_file=per_file,
@@ -279,6 +332,8 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
             click.echo(f"mocapfill: {f['error']}", err=True)
         sys.exit(EXIT_INPUT)
     for f in report["files"]:
+        if f["status"] == "ok" and QUIET["on"]:
+            continue
         if f["status"] == "ok":
             estimate = f", estimated RMSE {estimate_text(f)}" if estimate_text(f) else ""
             click.echo(f"{f['input']} -> {f['output']}: filled {f['filled']} values, {f['left_missing']} left missing"
@@ -290,19 +345,24 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
 
 
 @main.command()
+@verbosity_options
 @click.argument("files", nargs=-1, required=True)
 @click.option("-o", "--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output directory.")
 @click.option("--methods", "method_list", default="interp,svt,fpc", show_default=True, help="Comma-separated, or 'all'.")
-@click.option("--ratios", default="0.5,0.55,0.6,0.65,0.7,0.75,0.8", show_default=True)
+@click.option("--ratios", default="0.5,0.55,0.6,0.65,0.7,0.75,0.8", show_default=True,
+              help="Missing-data ratios, comma-separated: the fraction of each damaged unit's frames removed.")
 @click.option("--repetitions", type=int, default=30, show_default=True)
-@click.option("--algorithm", type=click.Choice(["1", "2"]), default="1", show_default=True)
-@click.option("--lam", type=float, default=2.0, show_default=True)
+@click.option("--algorithm", type=click.Choice(["1", "2"]), default="1", show_default=True,
+              help="The thesis's damage: 1, gaps splitting the ratio in uniform shares, one per box; 2, Poisson(lam) "
+                   "gaps of about equal length placed at random.")
+@click.option("--lam", type=float, default=2.0, show_default=True, help="Poisson intensity of the number of gaps.")
 @click.option("--unit", type=click.Choice(["marker", "channel", "frame"]), default="marker", show_default=True)
 @click.option("--units-frac", type=float, default=1.0, show_default=True)
 @processing_options
 @click.option("--param", "params", multiple=True, metavar="[METHOD.]KEY=VALUE",
               help="A hyper-parameter; without METHOD. it applies to every method that has KEY.")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="Seed of the damage and the fits (repairs are also seeded from each file's bytes).")
 @click.option("--jobs", type=int, default=1, show_default=True, help="Local processes running cells.")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Run the cells on this Dask distributed scheduler (pip install 'mocapfill[dask]').")
@@ -344,7 +404,7 @@ def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, 
                                unit=unit, segment_seconds=segment_seconds, units_frac=units_frac, rate=rate, units=units)
     paths = expand_paths(files)
     options = BenchmarkOptions(methods=tuple(names), ratios=ratio_values, repetitions=repetitions, mask=mask_options,
-                               processing=pipeline.Processing(segment_seconds, overlap, length, fps, frame),
+                               processing=pipeline.Processing(segment_seconds, overlap or 0.0, length, fps, frame),
                                cycles=cycles, params=tuple(triples), seed=seed, rate=rate, units=units, amc=amc,
                                common_markers=common_markers, jobs=jobs,
                                scheduler=scheduler, classes=classes_for(paths, manifest, class_pattern),
@@ -356,6 +416,7 @@ def benchmark(files, out_dir, method_list, ratios, repetitions, algorithm, lam, 
 
 
 @main.command()
+@verbosity_options
 @click.argument("truth")
 @click.argument("repaired", nargs=-1, required=True)
 @click.option("--json", "as_json", is_flag=True, help="One JSON document instead of text.")
@@ -397,7 +458,8 @@ def score(truth, repaired, as_json, rate, units):
 
 
 @main.command("methods")
-@click.option("--json", "as_json", is_flag=True)
+@verbosity_options
+@click.option("--json", "as_json", is_flag=True, help="One JSON document instead of a table.")
 def list_methods(as_json):
     """List the registered methods and their hyper-parameters."""
     from . import methods as registry
@@ -405,7 +467,8 @@ def list_methods(as_json):
     for name in registry.names():
         cls = registry.get(name)
         entries.append({"name": name, "summary": cls.summary, "reference": cls.reference,
-                        "version": cls.version, "params": cls.params()})
+                        "version": cls.version, "params": cls.params(), "has_variance": cls.has_variance,
+                        "single_trial": cls.single_trial})
     if as_json:
         click.echo(json.dumps(entries, indent=2))
         return

@@ -354,3 +354,30 @@ def test_a_joint_methods_fill_meets_the_data_at_both_ends_of_each_gap(tmp_path):
     raw = pipeline.complete([rec], [X], methods.get("fpc").from_params({}), np.random.default_rng(0),
                             pipeline.Processing(2.0, 0.5, None, 30.0)).values[0][:, 30:33]
     assert np.abs(raw[70] - truth[69]).max() > np.abs(out[70] - truth[69]).max()  # the bridge did it
+
+
+def test_terminal_manners(tmp_path):
+    """-v and -q after the subcommand, `-` fed a recording instead of paths, a reader that stops
+    early (| head), methods --json, and one processing option given alone."""
+    import subprocess
+    import sys
+    src = fixture("rolling_200.c3d")
+    data = src.read_bytes()
+    fed = subprocess.run([sys.executable, "-m", "mocapfill.cli", "info", "-"], input=data, capture_output=True)
+    err = fed.stderr.decode()
+    assert fed.returncode == 2 and len(err.strip().splitlines()) == 1 and "not a list of paths" in err
+    many = "\n".join([str(src)] * 200)
+    piped = subprocess.run(f"{sys.executable} -m mocapfill.cli info - | head -1", shell=True, input=many,
+                           capture_output=True, text=True)
+    assert piped.stdout.count("\n") == 1 and "rror" not in piped.stderr, piped.stderr
+    quiet = run_cli("repair", src, "-o", tmp_path / "q", "--no-plots", "--no-validate", "-q")
+    assert quiet.returncode == 0 and quiet.stdout == "" and (tmp_path / "q" / src.name).exists()
+    loud = run_cli("info", src, "-v")
+    assert loud.returncode == 0 and "rolling_200" in loud.stdout
+    listed = json.loads(run_cli("methods", "--json").stdout)
+    assert {m["name"]: m["has_variance"] for m in listed}["lds"] is True
+    done = run_cli("repair", src, "-o", tmp_path / "f", "--method", "interp", "--fps", "60", "--no-plots",
+                   "--no-validate")
+    processing = json.loads((tmp_path / "f" / "report.json").read_text())["processing"]
+    assert done.returncode == 0 and processing["fps"] == 60 and processing["segment_seconds"] == 2.0 \
+        and processing["overlap"] == 0.5
