@@ -317,6 +317,9 @@ def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps
     # an option given replaces only its own default (giving --fps alone once reset the segments too)
     given = {k: v for k, v in (("segment_seconds", segment_seconds), ("overlap", overlap), ("length", length),
                                ("fps", fps)) if v is not None}
+    if given.get("segment_seconds") == 0:  # --segment-seconds 0: each file one sequence
+        given["segment_seconds"] = None
+        given.setdefault("fps", None)
     processing = dataclasses.replace(REPAIR_PROCESSING, **given)
     options = RepairOptions(method=method or DEFAULT_METHOD, params=tuple(parse_params(params)),
                             processing=dataclasses.replace(processing, frame=frame), cycles=cycles,

@@ -102,3 +102,23 @@ def test_params_are_literals_never_code():
         svt.from_params({"ranks": "3"})
     with pytest.raises(UsageError, match="must be positive"):
         svt.from_params({"rank": "-1"})
+
+
+def test_python_api_reads_fills_and_writes(tmp_path):
+    """read -> fill -> write without the command line, and the registry complete on import."""
+    import subprocess
+    import sys
+    import mocapfill
+    from conftest import fixture
+    trial = mocapfill.read(fixture("rolling_200.c3d"))
+    repaired, sd = mocapfill.fill(trial)
+    seen = ~np.isnan(trial.values)
+    assert np.array_equal(repaired.values[seen], trial.values[seen]) and not np.isnan(repaired.values).any()
+    assert sd.shape == trial.values.shape and (sd[~seen] > 0).all()
+    joint, none = mocapfill.fill(trial, method="svt", max_iter=20)
+    assert none is None and not np.isnan(joint.values).any()
+    mocapfill.write(repaired, tmp_path / "out.c3d")
+    assert np.array_equal(mocapfill.read(tmp_path / "out.c3d").values, repaired.values.astype(np.float32))
+    fresh = subprocess.run([sys.executable, "-c", "from mocapfill import methods; print(len(methods.REGISTRY))"],
+                           capture_output=True, text=True)
+    assert int(fresh.stdout) == len(methods.names()) >= 17

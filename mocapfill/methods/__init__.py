@@ -165,3 +165,6 @@ def names() -> list[str]:
 
 def _load_all():
     from . import interpolation, lowrank, practitioners, lds, local, gpfactor, sparseloadings, autoregressive, tensor_gibbs  # noqa: F401,I001  (registration order = listing order)
+
+
+_load_all()  # every method registered on import: methods.REGISTRY is complete from the start
