@@ -104,21 +104,33 @@ def test_params_are_literals_never_code():
         svt.from_params({"rank": "-1"})
 
 
-def test_python_api_reads_fills_and_writes(tmp_path):
-    """read -> fill -> write without the command line, and the registry complete on import."""
+def test_python_api_example_runs_and_repairs(tmp_path):
+    """docs/api.md's example, run as written from the repository's root (its outputs in a
+    temporary folder), then its pieces checked; the registry is complete on import."""
+    import re
+    import shutil
     import subprocess
     import sys
+    from pathlib import Path
     import mocapfill
     from conftest import fixture
+    root = Path(__file__).resolve().parent.parent
+    code = re.search(r"```python\n(.*?)```", (root / "docs" / "api.md").read_text(), re.S).group(1)
+    shutil.copytree(root / "fixtures", tmp_path / "fixtures")
+    ran = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert ran.returncode == 0, ran.stderr
+    assert "left missing" in ran.stdout and (tmp_path / "rolling_200-repaired.c3d").exists()
+    assert (tmp_path / "bench" / "summary.md").exists()
     trial = mocapfill.read(fixture("rolling_200.c3d"))
-    repaired, sd = mocapfill.fill(trial)
+    done = mocapfill.fill(trial)
     seen = ~np.isnan(trial.values)
-    assert np.array_equal(repaired.values[seen], trial.values[seen]) and not np.isnan(repaired.values).any()
-    assert sd.shape == trial.values.shape and (sd[~seen] > 0).all()
-    joint, none = mocapfill.fill(trial, method="svt", max_iter=20)
-    assert none is None and not np.isnan(joint.values).any()
-    mocapfill.write(repaired, tmp_path / "out.c3d")
-    assert np.array_equal(mocapfill.read(tmp_path / "out.c3d").values, repaired.values.astype(np.float32))
+    assert np.array_equal(done.recording.values[seen], trial.values[seen]) and not np.isnan(done.recording.values).any()
+    assert done.sd.shape == trial.values.shape and (done.sd[~seen] > 0).all()
+    assert done.report["filled"] == int((~seen).sum()) and done.report["method_version"] == methods.get("local").version
+    joint = mocapfill.fill(trial, method="svt", max_iter=20)
+    assert joint.sd is None and not np.isnan(joint.recording.values).any()
+    mocapfill.write(done.recording, tmp_path / "out.c3d")
+    assert np.array_equal(mocapfill.read(tmp_path / "out.c3d").values, done.recording.values.astype(np.float32))
     fresh = subprocess.run([sys.executable, "-c", "from mocapfill import methods; print(len(methods.REGISTRY))"],
                            capture_output=True, text=True)
     assert int(fresh.stdout) == len(methods.names()) >= 17
