@@ -21,7 +21,7 @@ import numpy as np
 
 from . import bodyframe, formats
 from .errors import InputError, UsageError
-from .recording import Recording
+from .recording import Recording, runs_of_true
 from .sequences import Resampler
 
 MIN_CYCLE = 4          # frames: a shorter cycle cannot be resampled meaningfully
@@ -222,7 +222,7 @@ def find_repetitions(recording: Recording) -> Cycles:
     near = ratio <= np.maximum(1.5 * best, best + 0.05)[None, :]
     period = lags[np.argmax(near, axis=0)]
     spans = []
-    for lo, hi in _runs(periodic):
+    for lo, hi in runs_of_true(periodic):
         p = int(np.median(period[lo:hi]))
         stretch = (lo, min(n, hi + 2 * p))
         for a, b in _cut_stretch(z, stretch, p):  # a stretch may reach into the next one's cycles
@@ -277,12 +277,6 @@ def _repeat_ratio(z: np.ndarray, lags: np.ndarray) -> np.ndarray:
         var = (c2[t + 2 * L] - c2[t]) / (2 * L) - (mean ** 2).sum(axis=1)
         out[i, :m] = err / np.maximum(2 * var, 1e-12)
     return out
-
-
-def _runs(flags: np.ndarray):
-    """[lo, hi) runs of True."""
-    edges = np.diff(np.concatenate([[0], flags.astype(int), [0]]))
-    return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)))
 
 
 def _cut_stretch(z: np.ndarray, stretch: tuple[int, int], p: int) -> list[tuple[int, int]]:

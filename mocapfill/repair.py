@@ -88,8 +88,7 @@ def validation_mask(recording: Recording, rng: np.random.Generator, fraction: fl
     groups = recording.unit_groups("marker")
     lengths = []
     for cols in groups:
-        run = np.diff(np.r_[0, missing[:, cols].any(axis=1).astype(np.int8), 0])
-        lengths += list(np.flatnonzero(run == -1) - np.flatnonzero(run == 1))
+        lengths += [e - s for s, e in runs_of_true(missing[:, cols].any(axis=1))]
     gapped = [cols for cols in groups if missing[:, cols].any() and not missing[:, cols].all()]
     groups = gapped or groups
     longest = max(1, frames // 4)

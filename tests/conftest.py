@@ -17,9 +17,14 @@ def fixture(name: str) -> Path:
 
 
 def shared(name: str) -> Path:
+    """A file of ../shared/data. Without it a test is skipped, saying so, except under CI (CI=true),
+    where the data must be there and its absence fails the test."""
     path = SHARED / name
     if not path.exists():
-        pytest.fail(f"{path} is missing: the shared data must sit beside the repository")
+        message = f"{path} is missing: the shared data must sit beside the repository (../shared/data)"
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
     return path
 
 

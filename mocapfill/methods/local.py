@@ -42,7 +42,7 @@ import warnings
 import numpy as np
 
 from . import Completion, Method, factor_frames, positive
-from ..recording import largest_steps
+from ..recording import largest_steps, runs_of_true
 from .practitioners import Spline, pmm_predictions
 
 # pretend gaps used to score a predictor around each real gap (each side, nearest first)
@@ -62,8 +62,7 @@ def gaps_of(missing: np.ndarray) -> list[tuple[int, int, int]]:
     """(marker, start, stop) for every run of frames a marker is missing; missing [frames, M]."""
     out = []
     for i in np.flatnonzero(missing.any(axis=0)):
-        run = np.diff(np.r_[0, missing[:, i].astype(np.int8), 0])
-        out += [(int(i), int(s), int(e)) for s, e in zip(np.flatnonzero(run == 1), np.flatnonzero(run == -1))]
+        out += [(int(i), s, e) for s, e in runs_of_true(missing[:, i])]
     return out
 
 
