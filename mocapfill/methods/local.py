@@ -821,7 +821,7 @@ class Local(Method):
     # scaled with gap length where no pretend gap fits; opt-in template and shape; 5: the template
     # (a rigid group checked through the gap) and keep_shape on by default, predictors of long
     # gaps weighed by their wander, no regression where a gap outgrows the frames its marker is seen in;
-    # 6: the PCA predictor's bases mapped by T^T (practitioners.pca_reconstruct), markers fitted in mm
+    # 6: the PCA predictor's axes with fixed signs (practitioners.principal_axes), markers fitted in mm
     version = 6
     single_trial = True
     has_variance = True
