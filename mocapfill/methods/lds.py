@@ -182,7 +182,7 @@ class LDS(Method):
     summary = ("Linear dynamical system fitted by EM to the observed entries, gaps and black-outs filled by its "
                "smoother (DynaMMo)")
     reference = "Li, McCann, Pollard & Faloutsos, KDD 2009 (DynaMMo); Ghahramani & Hinton 1996"
-    version = 1
+    version = 2  # 2: the body frame estimated on data of unit size (scale-free); coordinates never seen left missing
     single_trial = True
     independent_sequences = True
     has_variance = True
@@ -203,28 +203,38 @@ class LDS(Method):
         mean, var = Y.copy(), np.zeros_like(Y)
         trace, dims, iterations = [], [], []
         markers = context.kind == "markers" and D % 3 == 0
+        never = 0
         for n in range(N):
             seen = ~np.isnan(Y[n])
             if seen.all():
                 continue
+            if not seen.any():  # nothing to learn from in this sequence: left missing, said why
+                never += D
+                continue
             data = context.to_data(Y[n])
-            frame = bodyframe.estimate(data, smooth=1) if markers and self.frame == "body" else None
-            X = frame.to_body(data) if frame is not None else data
-            scale = float(np.nanstd(X)) or 1.0
-            centre = np.nanmean(X, axis=0)
-            centre = np.where(np.isfinite(centre), centre, 0.0)
+            # the frame is estimated on data of unit size, so that it scales with the data
+            unit = float(np.std(data[seen])) or 1.0
+            frame = bodyframe.estimate(data / unit, smooth=1) if markers and self.frame == "body" else None
+            X = frame.to_body(data / unit) if frame is not None else data / unit
+            count = seen.sum(axis=0)
+            centre = np.where(seen, X, 0.0).sum(axis=0) / np.maximum(count, 1)
+            scale = float(np.std(X[seen])) or 1.0
             Z = np.where(seen, (X - centre) / scale, 0.0)
             params, post, lik = fit_lds(Z, seen, self.state_dim or None, self.max_iter, self.tol)
             z_mean, z_var = predict(params, post)
+            z_mean[:, count == 0] = np.nan  # a coordinate never seen in the trial has nothing to fill from
+            never += int((count == 0).sum())
             X_fill = z_mean * scale + centre
             X_var = z_var * scale ** 2
             if frame is not None:
                 X_fill, X_var = frame.to_lab(X_fill), frame.variance_to_lab(X_var)
-            mean[n] = context.from_data(X_fill)
-            var[n] = X_var / context.units_per_value ** 2
+            mean[n] = context.from_data(X_fill * unit)
+            var[n] = X_var * unit ** 2 / context.units_per_value ** 2
             trace.append(lik)
             dims.append(params.A.shape[0])
             iterations.append(len(lik) - 1)
         info = {"state_dim": dims, "iterations": max(iterations, default=0),
                 "converged": all(i < self.max_iter for i in iterations)}
+        if never:
+            info["unfilled"] = "lds: coordinates never observed in their trial have nothing to be filled from"
         return Completion(mean=mean, variance=var, trace=trace[0] if len(trace) == 1 else [], info=info)
