@@ -159,6 +159,12 @@ def text_mutations(text: str, rng) -> list:
                     ("nul", text.encode()[:middle] + b"\x00" + text.encode()[middle:], True)]
 
 
+def fixture_lines(name: str) -> tuple[str, list[str]]:
+    """A text fixture with its line endings made LF (the mutations add CRLF back), and its lines."""
+    text = fixture(name).read_bytes().decode().replace("\r\n", "\n")
+    return text, text.splitlines(keepends=True)
+
+
 def header_truncations(lines: list[str], count: int) -> list:
     """The file cut at each of its first `count` lines and within it: all refused."""
     return [(f"head{k}-{cut}", "".join(lines[:k]) + lines[k][:cut], True)
@@ -246,8 +252,7 @@ def qtm_corpus():
 
 def nexus_corpus():
     rng = np.random.default_rng(19)
-    text = fixture("nexus_40.csv").read_bytes().decode().replace("\r\n", "\n")
-    lines = text.splitlines(keepends=True)
+    text, lines = fixture_lines("nexus_40.csv")
     cases = header_truncations(lines, 5)
     cases += row_mutations(lines, 5, ",", rng, first_number=2)
     for k in range(30):  # the rate, the X/Y/Z row, a name on a Y or Z column
@@ -277,8 +282,7 @@ def nexus_corpus():
 
 def motive_corpus():
     rng = np.random.default_rng(29)
-    text = fixture("motive_40.csv").read_bytes().decode().replace("\r\n", "\n")
-    lines = text.splitlines(keepends=True)
+    text, lines = fixture_lines("motive_40.csv")
     cases = header_truncations(lines, 7)
     cases += row_mutations(lines, 7, ",", rng, first_number=0)
     for k in range(20):  # a wrong frame count, rates that are not numbers: read what is there
@@ -506,8 +510,7 @@ def test_text_corpus(tmp_path, suffix, corpus, refused):
 def amc_corpus():
     """Mutations of a CMU AMC excerpt, read with its (intact) ASF beside it."""
     rng = np.random.default_rng(31)
-    text = fixture("fairmotion_11_01_12.amc").read_bytes().decode().replace("\r\n", "\n")
-    lines = text.splitlines(keepends=True)
+    text, lines = fixture_lines("fairmotion_11_01_12.amc")
     starts = [i for i, line in enumerate(lines) if line.strip().isdigit()]
     cases = [(f"head{k}", "".join(lines[:k]), True) for k in range(starts[0] + 1)]  # no bone line yet
     for k in range(70):  # a bone line broken: a value too many or too few, text, an unknown bone
@@ -547,8 +550,7 @@ def latin1_allowed(cases):
 def asf_corpus():
     """Mutations of the ASF beside an intact AMC."""
     rng = np.random.default_rng(37)
-    text = fixture("fairmotion_11.asf").read_bytes().decode().replace("\r\n", "\n")
-    lines = text.splitlines(keepends=True)
+    text, lines = fixture_lines("fairmotion_11.asf")
     cases = []
     for k in range(40):  # a bone's line broken
         bad = list(lines)

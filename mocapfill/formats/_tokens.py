@@ -116,16 +116,22 @@ def starts_with(path: Path, signature: str) -> bool:
 def text_lines(path: Path, what: str, latin1: bool = False) -> list[str]:
     """The file's lines with their endings, as UTF-8 text (with `latin1`, Latin-1 where it is not
     UTF-8: byte for byte, so encode("latin-1") gives the file back); one InputError otherwise."""
+    return text_lines_encoded(path, what, latin1)[0]
+
+
+def text_lines_encoded(path: Path, what: str, latin1: bool = False) -> tuple[list[str], str]:
+    """`text_lines` and the encoding that writes the lines back as the file's bytes."""
     raw = path.read_bytes()
+    encoding = "utf-8-sig" if raw.startswith(b"\xef\xbb\xbf") else "utf-8"
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         if not latin1:
             raise InputError(path, f"is not UTF-8 text (byte {exc.start})") from None
-        text = raw.decode("latin-1")
+        text, encoding = raw.decode("latin-1"), "latin-1"
     if "\x00" in text:
         raise InputError(path, f"contains NUL bytes: a binary file, not {what}")
-    return text.splitlines(keepends=True)
+    return text.splitlines(keepends=True), encoding
 
 
 def format_number(value: float) -> str:

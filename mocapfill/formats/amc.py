@@ -30,7 +30,7 @@ import numpy as np
 
 from ..errors import InputError, OutputError
 from ..recording import Recording
-from ._tokens import format_number, text_lines, text_source
+from ._tokens import format_number, text_lines, text_lines_encoded, text_source
 
 MODES = ("angles", "positions")
 DEFAULT_RATE = 120.0  # CMU's and HDM05's capture rate
@@ -47,7 +47,7 @@ def read(path: Path, rate=None, mode: str = "angles") -> Recording:
         skeleton = read_skeleton(skeleton_path)
     except InputError as exc:  # named by the file asked for, the skeleton's problem said
         raise InputError(path, f"its skeleton {skeleton_path.name}: {exc.problem}") from None
-    lines = text_lines(path, "an AMC motion file", latin1=True)  # HDM05's comment line is Latin-1
+    lines, encoding = text_lines_encoded(path, "an AMC motion file", latin1=True)  # HDM05's comments: Latin-1
     frames, where = _motion(path, lines, skeleton)
     notes = []
     if rate is None:
@@ -57,7 +57,7 @@ def read(path: Path, rate=None, mode: str = "angles") -> Recording:
         notes.append(f"the AMC stores no rate: {rate:g} Hz ({'from its name' if named else 'the CMU rate'}; "
                      f"say otherwise with --rate)")
     angle_units = "rad" if skeleton["radians"] else "deg"
-    source = {"reader": "amc", "lines": lines, "where": where, "encoding": _encoding(path), "skeleton": str(skeleton_path), "header_notes": notes}
+    source = {"reader": "amc", "lines": lines, "where": where, "encoding": encoding, "skeleton": str(skeleton_path), "header_notes": notes}
     if mode == "angles":
         return Recording(frames, skeleton["channels"], rate, angle_units, "channels", source=source)
     if np.isnan(frames).any():
@@ -151,6 +151,7 @@ def read_skeleton(path: Path) -> dict:
             seen.add(child)
             queue.append(child)
     dofs = {"root": root["order"], **{name: bones[name]["dof"] for name in order[1:]}}
+    parent = {child: name for name, kids in children.items() for child in kids}
     channels = [f"{name}.{d.lower()}" for name in order for d in dofs[name]]
     try:
         length = float(units["length"])
@@ -158,7 +159,7 @@ def read_skeleton(path: Path) -> dict:
             raise ValueError
     except ValueError:
         raise InputError(path, f"its :units length {units['length']!r} is not a positive number") from None
-    return {"root": root, "bones": bones, "children": children, "order": order, "dofs": dofs, "channels": channels,
+    return {"root": root, "bones": bones, "parent": parent, "order": order, "dofs": dofs, "channels": channels,
             "mm_per_unit": 25.4 / length, "radians": units.get("angle", "deg").lower().startswith("rad")}
 
 
@@ -246,7 +247,7 @@ def forward_kinematics(skeleton: dict, values: np.ndarray) -> np.ndarray:
     position = {"root": (np.stack([dof("root", a) for a in ("TX", "TY", "TZ")], axis=1)
                          + np.asarray(root["position"])) * scale}
     for name in skeleton["order"][1:]:
-        parent = next(p for p, kids in skeleton["children"].items() if name in kids)
+        parent = skeleton["parent"][name]
         bone = skeleton["bones"][name]
         C = _rotation(np.asarray(bone["axis"]) * to_deg, bone["axis_order"])
         M = _rotation(np.stack([dof(name, a) for a in ("RX", "RY", "RZ")], axis=1) * to_deg, bone["axis_order"])
@@ -299,11 +300,3 @@ def encode(recording: Recording) -> bytes:
         lines[i] = "".join(parts) + ending
     return "".join(lines).encode(src["encoding"])
 
-
-def _encoding(path: Path) -> str:
-    raw = path.read_bytes()
-    try:
-        raw.decode("utf-8")
-        return "utf-8-sig" if raw.startswith(b"\xef\xbb\xbf") else "utf-8"
-    except UnicodeDecodeError:
-        return "latin-1"

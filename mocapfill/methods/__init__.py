@@ -152,14 +152,12 @@ def positive(name: str, value, integer: bool = False):
 
 
 def get(name: str) -> type[Method]:
-    _load_all()
     if name not in REGISTRY:
         raise UsageError(f"unknown method {name!r}; `mocapfill methods` lists them: {', '.join(sorted(REGISTRY))}")
     return REGISTRY[name]
 
 
 def names() -> list[str]:
-    _load_all()
     return list(REGISTRY)
 
 
