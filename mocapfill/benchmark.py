@@ -201,6 +201,9 @@ def _load_cell(path: Path) -> dict | None:
 
 def load(paths: list[str], options: BenchmarkOptions) -> list[Recording]:
     recordings = [formats.read(p, rate=options.rate, units=options.units, amc=options.amc) for p in paths]
+    # a file of two kinds (an OpenSim .mot's markers among its coordinates) is scored on its
+    # markers: one benchmark compares methods on one kind of data
+    recordings = [r.parts()[0][0] if r.marker_columns else r for r in recordings]
     recordings = pipeline.match_markers(recordings, common=options.common_markers)
     for r in recordings:
         never = pipeline.unobserved_markers(r)

@@ -212,6 +212,9 @@ def info(files, as_json, rate, units, amc):
             entry = {"path": p, "format": r.format, "kind": r.kind, "frames": r.frames, "rate": r.rate,
                      "units": r.units, "markers" if r.kind == "markers" else "channels": len(r.labels),
                      **r.gap_summary()}
+            if r.marker_columns:  # an OpenSim .mot's marker positions among its channels
+                entry["markers"], entry["channels"] = len(r.marker_columns), len(r.labels) - 3 * len(r.marker_columns)
+                entry["marker_units"] = r.marker_units
             source = r.source if isinstance(r.source, dict) else {}
             if "model_outputs" in source:  # a C3D's other points, kept as they are
                 entry["model_outputs"], entry["virtual_points"] = source["model_outputs"], source["virtual_points"]
@@ -226,14 +229,13 @@ def info(files, as_json, rate, units, amc):
         for e in entries:
             if "error" in e:
                 continue
-            count = e.get("markers", e.get("channels"))
-            noun = "markers" if "markers" in e else "channels"
+            counts = [f"{e[noun]} {noun}" for noun in ("markers", "channels") if noun in e]
             rate_text = f"{e['rate']:g} Hz" if e["rate"] else "rate unknown"
             others = ""
             if e.get("model_outputs") or e.get("virtual_points"):
                 others = (f" (and {e['model_outputs']} model outputs, {e['virtual_points']} virtual points, "
                           f"never filled)")
-            click.echo(f"{e['path']}: {e['format']}, {e['frames']} frames, {rate_text}, {count} {noun}{others}, "
+            click.echo(f"{e['path']}: {e['format']}, {e['frames']} frames, {rate_text}, {' and '.join(counts)}{others}, "
                        f"{100 * e['missing_fraction']:.1f}% missing in {e['gaps']} gaps "
                        f"(longest {e['longest_gap_frames']} frames)")
             for note in e.get("notes", []):

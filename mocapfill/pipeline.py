@@ -155,6 +155,33 @@ BODY_FRAME_SMOOTHING = 0.25  # s
 def complete(recordings: list[Recording], values: list[np.ndarray], method: methods.Method,
              rng: np.random.Generator, processing: Processing, meet_data: bool = False,
              spans: list[list[tuple[int, int]]] | None = None) -> Filled:
+    """Fill the NaN of `values` with `method` (complete_kind). Recordings that hold two kinds (an
+    OpenSim .mot's markers among its coordinates: Recording.parts) are fitted one kind at a time,
+    the markers as markers, and put back together; the parts' sequences are not kept."""
+    if not recordings[0].marker_columns:
+        return complete_kind(recordings, values, method, rng, processing, meet_data, spans)
+    split = [r.parts() for r in recordings]  # one group shares its layout (match_markers)
+    out = [np.array(v, dtype=np.float64) for v in values]
+    sd: list[np.ndarray] | None = [np.zeros(v.shape) for v in values]
+    info: dict = {}
+    for k, (_, cols) in enumerate(split[0]):
+        part = complete_kind([s[k][0] for s in split], [v[:, cols] for v in values], method, rng, processing,
+                             meet_data, spans)
+        for o, p in zip(out, part.values):
+            o[:, cols] = p
+        if part.sd is None:
+            sd = None
+        elif sd is not None:
+            for o, p in zip(sd, part.sd):
+                o[:, cols] = p
+        if part.completion.info.get("unfilled"):
+            info["unfilled"] = "; ".join(filter(None, [info.get("unfilled"), part.completion.info["unfilled"]]))
+    return Filled(out, sd, methods.Completion(mean=np.empty(0), info=info), None)
+
+
+def complete_kind(recordings: list[Recording], values: list[np.ndarray], method: methods.Method,
+                  rng: np.random.Generator, processing: Processing, meet_data: bool = False,
+                  spans: list[list[tuple[int, int]]] | None = None) -> Filled:
     """Fill the NaN of `values` (one array per recording, same channels) with `method`. With
     `meet_data`, each gap's fill is shifted by the model's residual (observed - fitted) at the
     frames before and after the gap, interpolated linearly across it, so the fill meets the

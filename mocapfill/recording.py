@@ -22,6 +22,8 @@ class Recording:
 
     kind "markers": channels are marker x XYZ and `labels` are marker names (len = channels / 3).
     kind "channels": BVH channels; `labels` are channel names and `groups` gives each joint's channels.
+    A channels recording may also hold marker positions (`marker_columns`: an OpenSim .mot's
+    `*_tx/ty/tz`): `parts()` gives the two kinds apart, and pipeline.complete fits them apart.
     `source` holds the format's own data needed to write the file back (tokens, bytes, parameters);
     `original` is the values as read, so a writer knows exactly which entries changed.
     """
@@ -37,6 +39,8 @@ class Recording:
     original: np.ndarray | None = None
     joint_of_channel: list[str] | None = None  # BVH: the joint each channel belongs to
     events: list[tuple[str, str, int]] | None = None  # C3D events: (label, context, frame index)
+    marker_columns: dict[str, tuple[int, int, int]] | None = None  # kind channels: marker -> its X, Y, Z columns
+    marker_units: str = ""  # the units of those marker columns
 
     def __post_init__(self):
         self.values = np.asarray(self.values, dtype=np.float64)
@@ -93,6 +97,34 @@ class Recording:
     def with_values(self, values: np.ndarray) -> "Recording":
         """Same recording (same source and original) with other values."""
         return dataclasses.replace(self, values=np.array(values, dtype=np.float64))
+
+    def parts(self) -> list[tuple["Recording", np.ndarray]]:
+        """Views of one kind each, with their columns: the markers and the other channels of a
+        recording with `marker_columns`; any other recording is one part, itself."""
+        if not self.marker_columns:
+            return [(self, np.arange(self.channels))]
+        points = np.array([c for xyz in self.marker_columns.values() for c in xyz])
+        rest = np.setdiff1d(np.arange(self.channels), points)
+        out = [(Recording(self.values[:, points], list(self.marker_columns), self.rate, self.marker_units, "markers",
+                          self.path, self.format, None, self.original[:, points], events=self.events), points)]
+        if rest.size:
+            joints = self.joint_of_channel or self.labels
+            out.append((Recording(self.values[:, rest], [self.labels[c] for c in rest], self.rate, self.units,
+                                  "channels", self.path, self.format, None, self.original[:, rest],
+                                  joint_of_channel=[joints[c] for c in rest], events=self.events), rest))
+        return out
+
+    def quantities(self) -> list[tuple[str, np.ndarray]]:
+        """Columns that share a unit, with that unit, so that no report adds degrees to mm: a
+        recording with `marker_columns` has its markers and its other channels; BVH, its
+        positions and its rotations (degrees); any other recording, one."""
+        if self.marker_columns:
+            return [(part.units, cols) for part, cols in self.parts()]
+        if self.format == "bvh":
+            rotation = np.array([label.lower().endswith("rotation") for label in self.labels])
+            split = [(self.units, np.flatnonzero(~rotation)), ("deg", np.flatnonzero(rotation))]
+            return [(units, cols) for units, cols in split if cols.size]
+        return [(self.units, np.arange(self.channels))]
 
     def select_markers(self, names: list[str]) -> "Recording":
         """A view restricted to the named markers (by stripped name), in that order."""

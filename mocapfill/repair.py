@@ -408,13 +408,19 @@ def _bins(recording: Recording, values: np.ndarray, sd: np.ndarray | None, valid
     lengths = scoring.gap_lengths(missing, groups)
     gaps = scoring.count_gaps(missing, groups)
     checked = (validation or {}).get("bins", {})
+    quantities = recording.quantities()
     out = {}
     for label, mask in scoring.bin_of(lengths):
         filled = mask & np.isfinite(values)
-        mean_sd = float(np.mean(sd[filled])) if sd is not None and filled.any() else None
+
+        def mean_sd(cols):
+            within = filled[:, cols]
+            return round(float(np.mean(sd[:, cols][within])), 6) if sd is not None and within.any() else None
         out[label] = {"gaps": gaps[label], "missing": int(mask.sum()), "filled": int(filled.sum()),
-                      "mean_sd": None if mean_sd is None else round(mean_sd, 6),
+                      "mean_sd": mean_sd(quantities[0][1]) if len(quantities) == 1 else None,
                       "validation_rmse": checked.get(label)}
+        if len(quantities) > 1:  # no mean of mm and degrees together (_validation)
+            out[label]["mean_sd_by_units"] = {units: mean_sd(cols) for units, cols in quantities}
     return out
 
 
@@ -429,10 +435,21 @@ def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) ->
     per_marker = {name: r for name, cols in zip(_unit_names(recording), groups)
                   if (r := _rms(diff[:, cols][hidden[:, cols]])) is not None}
     lengths = scoring.gap_lengths(hidden | np.isnan(recording.values), groups)
-    bins = {label: r for label, mask in scoring.bin_of(lengths) if (r := _rms(diff[mask & hidden])) is not None}
-    return {"rmse": _rms(errors),
-            "values": int(hidden.sum()), "filled": int(done.size), "units": recording.units,
-            "per_marker": per_marker, "bins": bins}
+
+    def rms_and_bins(cols):
+        within = np.zeros(hidden.shape, dtype=bool)
+        within[:, cols] = hidden[:, cols]
+        return _rms(diff[within]), {label: r for label, mask in scoring.bin_of(lengths)
+                                    if (r := _rms(diff[mask & within])) is not None}
+    quantities = recording.quantities()
+    out = {"values": int(hidden.sum()), "filled": int(done.size), "per_marker": per_marker}
+    if len(quantities) == 1:  # one unit: one RMSE
+        rmse, bins = rms_and_bins(quantities[0][1])
+        return {"rmse": rmse, "units": recording.units, **out, "bins": bins}
+    # a file of several units (an OpenSim .mot's markers in m among coordinates in degrees; BVH
+    # positions and rotations): an RMSE per unit, never one number adding the two
+    by_units = {units: dict(zip(("rmse", "bins"), rms_and_bins(cols))) for units, cols in quantities}
+    return {"rmse": None, "units": None, **out, "bins": {}, "by_units": by_units}
 
 
 def _rms(errors: np.ndarray) -> float | None:
@@ -708,7 +725,20 @@ def _write_unchanged(path: str, target: Path, result: FileResult, options: "Repa
 def estimate_text(result: dict) -> str:
     """The --validate estimate of a file's report entry, as printed ('12.3 mm'), or ''."""
     check = result.get("validation") or {}
+    if check.get("by_units"):
+        return "; ".join(f"{part['rmse']:.4g} {units}".strip() for units, part in check["by_units"].items()
+                         if part["rmse"] is not None)
     return f"{check['rmse']:.4g} {check['units']}".strip() if check.get("rmse") is not None else ""
+
+
+def _bin_estimate(validation: dict | None, label: str) -> str:
+    """The --validate RMSE of one gap-length bin as printed ('' when there is none)."""
+    check = validation or {}
+    if check.get("by_units"):
+        return "; ".join(f"{part['bins'][label]:.4g} {units}".strip() for units, part in check["by_units"].items()
+                         if part["bins"].get(label) is not None)
+    value = check.get("bins", {}).get(label)
+    return "" if value is None else f"{value:.4g}"
 
 
 def _save_uncertainty(recording: Recording, sd: np.ndarray, path: Path) -> None:
@@ -719,8 +749,27 @@ def _save_uncertainty(recording: Recording, sd: np.ndarray, path: Path) -> None:
                                             source=recording.path, joint_of_channel=recording.joint_of_channel))
 
 
+def plot_gaps(recording: Recording, markers: int = 3) -> list[tuple[int, tuple[int, int]]]:
+    """The gaps a repair plot shows: per unit (marker or BVH joint), its longest gap with data on
+    both sides, for the `markers` units whose such gap is longest. A trailing gap (a marker lost
+    until the end: an extrapolation, not a typical fill) is shown only when a file has no other."""
+    missing = np.isnan(recording.original if recording.original is not None else recording.values)
+    interior, edge = [], []
+    for g, cols in enumerate(recording.unit_groups("marker")):
+        runs = runs_of_true(missing[:, cols].any(axis=1))
+        inside = [(a, b) for a, b in runs if a > 0 and b < recording.frames]
+        if inside:
+            interior.append((g, max(inside, key=lambda run: run[1] - run[0])))
+        elif runs:
+            edge.append((g, max(runs, key=lambda run: run[1] - run[0])))
+    pick = interior or edge
+    return sorted(pick, key=lambda item: item[1][0] - item[1][1])[:markers]
+
+
 def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None, path: Path, markers: int = 3) -> None:
-    """The most-repaired markers over time: observed against filled (with +-2 sd where known)."""
+    """Up to three filled gaps (plot_gaps), each around its gap: every coordinate as its change
+    from the frame before the gap, so that a few-mm band stays visible on a 2-m trial; observed
+    in colour (X, Y, Z), filled in black, +-2 sd in grey where the method gives one."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -728,27 +777,40 @@ def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None,
     missing = np.isnan(recording.original if recording.original is not None else recording.values)
     groups = recording.unit_groups("marker")
     names = _unit_names(recording)
-    order = sorted(range(len(groups)), key=lambda g: -missing[:, groups[g]].any(axis=1).sum())
-    chosen = [g for g in order[:markers] if missing[:, groups[g]].any()] or order[:1]
+    units_of = {}
+    for units, cols in recording.quantities():
+        units_of.update({int(c): "BVH units" if units == "bvh" else units for c in cols})
+    shown = plot_gaps(recording, markers) or [(0, (0, recording.frames))]
     rate = recording.rate or 1.0
-    t = np.arange(recording.frames) / rate
-    fig, axes = plt.subplots(len(chosen), 1, figsize=(8, 2.4 * len(chosen)), dpi=100, sharex=True, squeeze=False)
-    for ax, g in zip(axes[:, 0], chosen):
-        for c, colour in zip(groups[g], ("tab:blue", "tab:orange", "tab:green")):
-            gap = missing[:, c]
-            observed = np.where(gap, np.nan, values[:, c])
-            filled = np.where(gap, values[:, c], np.nan)
-            ax.plot(t, observed, color=colour, lw=1.0)
-            ax.plot(t, filled, color="black", lw=1.0)
+    fig, axes = plt.subplots(len(shown), 1, figsize=(8, 2.6 * len(shown)), dpi=100, squeeze=False)
+    for ax, (g, (a, b)) in zip(axes[:, 0], shown):
+        pad = max(b - a, int(round(0.5 * rate)))
+        lo, hi = max(0, a - pad), min(recording.frames, b + pad)
+        t = np.arange(lo, hi) / rate
+        colours = ("tab:blue", "tab:orange", "tab:green")
+        axis_names = ("X", "Y", "Z") if recording.kind == "markers" or recording.marker_columns else None
+        for k, (c, colour) in enumerate(zip(groups[g], colours * (len(groups[g]) // 3 + 1))):
+            column = values[lo:hi, c]
+            base = values[a - 1, c] if a > 0 else values[b, c] if b < recording.frames else 0.0
+            gap = missing[lo:hi, c]
+            label = axis_names[k] if axis_names and len(groups[g]) == 3 else recording.labels[c]
+            ax.plot(t, np.where(gap, np.nan, column - base), color=colour, lw=1.2, label=label)
+            joined = gap.copy()  # the fill drawn from the observed frame on each side: a seam shows as a step
+            joined[1:] |= gap[:-1]
+            joined[:-1] |= gap[1:]
+            ax.plot(t, np.where(joined, column - base, np.nan), color="black", lw=1.0)
             if sd is not None:
-                band = np.where(gap, sd[:, c], np.nan)
-                ax.fill_between(t, filled - 2 * band, filled + 2 * band, color="grey", alpha=0.35, lw=0)
-        frames = int(missing[:, groups[g]].any(axis=1).sum())
-        ax.set_title(f"{names[g]}: {frames} frames filled", fontsize="small", loc="left")
-        ax.set_ylabel(recording.units or "value", fontsize="small")
-    axes[-1, 0].set_xlabel("time (s)" if recording.rate else "frame")
+                band = np.where(gap, sd[lo:hi, c], np.nan)
+                ax.fill_between(t, column - base - 2 * band, column - base + 2 * band, color="grey", alpha=0.35, lw=0)
+        filled = int(missing[:, groups[g]].any(axis=1).sum())
+        ax.set_title(f"{names[g]}: a gap of {b - a} frames at {a / rate:.2f} s ({filled} frames filled in the file)",
+                     fontsize="small", loc="left")
+        ax.set_ylabel(f"change ({units_of.get(int(groups[g][0]), recording.units) or 'value'})", fontsize="small")
+        ax.legend(fontsize="x-small", loc="upper right", ncol=len(groups[g]) if len(groups[g]) <= 6 else 6)
+        ax.set_xlabel("time (s)" if recording.rate else "frame", fontsize="small")
     fig.suptitle(f"{Path(recording.path).name}: observed (colour), filled (black)"
-                 + (", +-2 sd (grey)" if sd is not None else ""), fontsize="small")
+                 + (", +-2 sd (grey)" if sd is not None else "") + "; each coordinate from its value before the gap",
+                 fontsize="small")
     fig.tight_layout()
     try:
         write_png(fig, path)
@@ -779,9 +841,11 @@ def render_markdown(report: dict) -> str:
                   "|---|---|---:|---:|---:|---:|---:|"]
         for f in binned:
             for label, b in f["bins"].items():
-                if b["missing"] or b["validation_rmse"] is not None:
+                check = _bin_estimate(f.get("validation"), label)
+                if b["missing"] or check:
                     sd = "" if b["mean_sd"] is None else f"{b['mean_sd']:.4g}"
-                    check = "" if b["validation_rmse"] is None else f"{b['validation_rmse']:.4g}"
+                    if b.get("mean_sd_by_units"):
+                        sd = "; ".join(f"{v:.4g} {u}" for u, v in b["mean_sd_by_units"].items() if v is not None)
                     lines.append(f"| {Path(f['input']).name} | {label} | {b['gaps']} | {b['missing']} | {b['filled']} | "
                                  f"{sd} | {check} |")
     if any(f.get("validation") for f in report["files"]):

@@ -94,6 +94,8 @@ def test_repair_bvh_with_nan_tokens(tmp_path):
     assert (tmp_path / "out" / "holes.bvh").read_text().split("MOTION")[0] == \
         fixture("mocapbank_120.bvh").read_text().split("MOTION")[0]
     assert np.abs(out.values[40:60, 5:9] - rec.values[40:60, 5:9]).max() < 30  # degrees, a smooth fill
+    check = json.loads((tmp_path / "out" / "report.json").read_text())["files"][0]["validation"]
+    assert check["rmse"] is None and set(check["by_units"]) == {"bvh", "deg"}  # positions and rotations apart
 
 
 def _bad_inputs(tmp_path):
@@ -228,6 +230,24 @@ def test_repair_per_file_jobs_give_identical_files(tmp_path, copy_fixture):
     assert r1.exit_code == 0 and r2.returncode == 0, r2.stderr
     for name in ("rolling_200.c3d", "gait-header.csv"):
         assert digest(tmp_path / "j1" / name) == digest(tmp_path / "j2" / name)
+
+
+def test_repair_plot_shows_interior_gaps_before_trailing_ones():
+    """The plot's choice: the units whose longest gap with data on both sides is longest, not a
+    marker lost until the end (03_rolling's 11-s extrapolations); a trailing gap only when there
+    is nothing else."""
+    from mocapfill.recording import Recording
+    from mocapfill.repair import plot_gaps
+    values = np.zeros((100, 12))
+    values[60:, 0:3] = np.nan    # marker a: lost until the end (40 frames)
+    values[10:30, 3:6] = np.nan  # marker b: an interior gap of 20 frames
+    values[50:55, 6:9] = np.nan  # marker c: 5 frames
+    values[0:8, 9:12] = np.nan   # marker d: lost from the start
+    rec = Recording(values, ["a", "b", "c", "d"], 100.0, "mm", "markers")
+    assert plot_gaps(rec, markers=3) == [(1, (10, 30)), (2, (50, 55))]
+    values[:] = 0.0
+    values[90:, 0:3] = np.nan
+    assert plot_gaps(Recording(values, ["a", "b", "c", "d"], 100.0, "mm", "markers")) == [(0, (90, 100))]
 
 
 def test_repair_writes_uncertainty_plots_and_honours_max_sd(tmp_path, copy_fixture):

@@ -531,6 +531,43 @@ def test_opensim_mot_and_sto_read_as_channels_and_repair_in_place(tmp_path, name
     assert np.sqrt(np.mean((filled - truth)[removed] ** 2)) <= 1.1 * np.sqrt(np.mean((line - truth)[removed] ** 2))
 
 
+def test_opensim_mot_marker_columns_are_filled_as_markers(tmp_path):
+    """The IK .mot's 42 `*_tx/ty/tz` points (41 markers and the pelvis origin, in metres) are
+    fitted as markers, apart from its 38 coordinates: far better than a spline through each
+    column, observed cells unchanged, and the estimate given per unit, never m and deg added."""
+    from conftest import run_cli, shared
+    from mocapfill.damage import read_truth
+    from scipy.interpolate import PchipInterpolator
+    name = "opensim-core_subject01_walk1_ik.mot"
+    src = shared(f"formats/opensim-mot-sto/{name}")
+    rec = formats.read(src)
+    assert len(rec.marker_columns) == 42 and rec.marker_columns["R.ASIS"] == tuple(rec.labels.index(f"R.ASIS_t{a}")
+                                                                                  for a in "xyz")
+    said = json.loads(run_cli("info", src, "--json").stdout)[0]
+    assert (said["markers"], said["channels"], said["marker_units"]) == (42, 38, "m")
+    masked, repaired = tmp_path / "masked", tmp_path / "repaired"
+    assert run_cli("mask", src, "-o", masked, "--ratio", "0.4", "--units-frac", "0.3").returncode == 0
+    done = run_cli("repair", masked / name, "-o", repaired, "--no-plots")
+    assert done.returncode == 0, done.stderr
+    truth, removed = read_truth(masked / f"{src.stem}.truth.h5")
+    out = formats.read(repaired / name).values
+    assert np.array_equal(out[~removed], truth[~removed]) and not np.isnan(out).any()
+    points = np.array([c for xyz in rec.marker_columns.values() for c in xyz])
+    hit = removed[:, points]
+    assert hit.sum() > 500  # markers were damaged, whole (a marker's XYZ go missing together)
+    frames = np.arange(len(truth))
+    spline = out.copy()
+    for c in points[removed[:, points].any(axis=0)]:
+        known = ~removed[:, c]
+        spline[~known, c] = PchipInterpolator(frames[known], truth[known, c])(frames[~known])
+    error = {k: 1000 * np.sqrt(np.mean((v[:, points] - truth[:, points])[hit] ** 2)) for k, v in
+             (("markers", out), ("spline", spline))}
+    assert error["markers"] < 0.3 * error["spline"], error  # 3.6 mm against 24.5 measured
+    check = json.loads((repaired / "report.json").read_text())["files"][0]["validation"]
+    assert check["rmse"] is None and set(check["by_units"]) == {"m", "deg"}
+    assert done.stdout.strip().endswith(" deg") and " m; " in done.stdout
+
+
 @pytest.mark.parametrize("name, frames, markers, units, untracked", [
     ("gliderstudio_V4_throw_003.csv", 354, 5, "mm", 86), ("hmv-s16_sample_optitrack_take.csv", 250, 12, "m", 0)])
 def test_motive_csv_fills_markers_and_keeps_rigid_bodies(tmp_path, name, frames, markers, units, untracked):

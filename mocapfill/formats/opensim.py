@@ -2,8 +2,11 @@
 keys `nRows=`, `nColumns=`, `inDegrees=`, `version=`, or the old SIMM header's `datacolumns`,
 `datarows`, `range`), then a tab-separated column-label line starting with `time` and one row per
 time sample. Every column but time is a channel (joint coordinates in degrees or radians as
-`inDegrees` says, translations, forces, marker positions): the recording's kind is `channels`,
-so `local` fills each with a PCHIP spline. Duplicate column names get a suffix (`.2`); the counts
+`inDegrees` says, translations, forces): the recording's kind is `channels`, and `local` fills
+each with a PCHIP spline. Three consecutive columns `NAME_tx`, `NAME_ty`, `NAME_tz` are one point's
+position, in metres (OpenSim's lengths are S.I.): a marker of an IK .mot, or the pelvis origin's
+`pelvis_tx/ty/tz`, which is a point as much as a marker is. They are the recording's
+`marker_columns`, fitted as markers, apart from the coordinates (pipeline.complete). Duplicate column names get a suffix (`.2`); the counts
 are what the file holds (`info` notes an `nColumns`/`nRows` that disagrees); the rate comes from
 the time column. Missing: an empty cell or `NaN`.
 
@@ -12,6 +15,7 @@ changed; a value `mask` removes becomes `NaN` (the token OpenSim itself reads as
 """
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -63,8 +67,29 @@ def read(path: Path, rate=None) -> Recording:
     file_rate = float((time.size - 1) / span) if span > 0 and np.all(np.diff(time) > 0) else rate
     degrees = header.get("inDegrees", "yes").lower()
     units = "deg" if degrees == "yes" else "rad" if degrees == "no" else ""
+    points = marker_triples(labels)
+    joints = list(labels)
+    for name, xyz in points.items():
+        for c in xyz:
+            joints[c] = name
     source = {"reader": "opensim", "lines": lines, "rows_at": rows_at, "raw_cells": raw_cells, "header_notes": notes}
-    return Recording(numbers[:, 1:], labels, file_rate, units, "channels", source=source)
+    return Recording(numbers[:, 1:], labels, file_rate, units, "channels", source=source, joint_of_channel=joints,
+                     marker_columns=points or None, marker_units="m")
+
+
+_TRANSLATION = re.compile(r"^(.+)_t([xyz])$")
+
+
+def marker_triples(labels: list[str]) -> dict[str, tuple[int, int, int]]:
+    """Each point whose position is three consecutive columns NAME_tx, NAME_ty, NAME_tz, by name
+    (a name seen twice keeps its first triple; the second stays three channels)."""
+    out: dict[str, tuple[int, int, int]] = {}
+    for c in range(len(labels) - 2):
+        found = [_TRANSLATION.match(labels[c + k]) for k in range(3)]
+        if all(found) and [f.group(2) for f in found] == ["x", "y", "z"] \
+                and len({f.group(1) for f in found}) == 1 and found[0].group(1) not in out:
+            out[found[0].group(1)] = (c, c + 1, c + 2)
+    return out
 
 
 def encode(recording: Recording) -> bytes:
