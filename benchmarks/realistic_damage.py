@@ -2,13 +2,15 @@
 `mocapfill repair --method M`, scored against the ground truth in data units (mm).
 
     python benchmarks/realistic_damage.py [--files A.c3d,B.c3d] [--methods pmm,interp] [--seeds 0,1,2]
-        [--ratios 0.1,0.5] [--units-fracs 0.2,1.0] [--segment-seconds 2] [--out docs/results/realistic-damage]
+        [--ratios 0.1,0.5] [--units-fracs 0.2,1.0] [--segment-seconds 2] [--unit marker|frame]
+        [--out docs/results/realistic-damage]
 
 Default damage: `mask --ratio 0.5 --units-frac 0.2 --segment-seconds 2` (a fifth of the markers
 lose half their frames, about 10 % of the data). Prints, per file, damage and method, the RMSE
 over the removed coordinates (mean and std over the seeds), the share of them filled, and the
 wall time of the repair. `default` is `mocapfill repair` with no --method, exactly as a user runs
-it (with --validate). The repairs write no plots. With --out, the table also goes into
+it (with --validate). `--unit frame` removes whole frames (black-outs: every marker missing
+together). The repairs write no plots. With --out, the table also goes into
 OUT/summary.md with the command, version, commit, method versions and machine.
 """
 import argparse
@@ -37,6 +39,7 @@ def main():
     ap.add_argument("--ratios", default="0.5")
     ap.add_argument("--units-fracs", default="0.2")
     ap.add_argument("--segment-seconds", type=float, default=2.0)
+    ap.add_argument("--unit", choices=["marker", "frame"], default="marker")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     methods = args.methods.split(",")
@@ -51,24 +54,25 @@ def main():
         print(text, flush=True)
         lines.append(text)
 
-    say(f"damage: mask --ratio R --units-frac F --segment-seconds {args.segment_seconds}, seeds {seeds}")
+    say(f"damage: mask --ratio R --units-frac F --segment-seconds {args.segment_seconds} --unit {args.unit}, "
+        f"seeds {seeds}")
     say(f"{'file':<26} {'R':>4} {'F':>4} {'method':<8} {'RMSE mm':>14} {'filled':>8} {'seconds':>8}")
     for name in args.files.split(","):
         src = DATA / name if not Path(name).exists() else Path(name)
         for ratio in ratios:
             for frac in fracs:
-                damage(src, ratio, frac, args.segment_seconds, methods, seeds, say)
+                damage(src, ratio, frac, args.segment_seconds, methods, seeds, say, args.unit)
     if args.out:
         write_result(args.out, "The default repair against PredictMissingMarkers and interpolation on realistic damage",
                      "realistic_damage.py", sys.argv[1:], made_by, lines + ["```"])
 
 
-def damage(src, ratio, frac, segment_seconds, methods, seeds, say=print):
+def damage(src, ratio, frac, segment_seconds, methods, seeds, say=print, unit="marker"):
     results = {m: ([], [], []) for m in methods}
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
-            mask_run([str(src)], tmp / "masked", MaskOptions(ratio=ratio, units_frac=frac,
+            mask_run([str(src)], tmp / "masked", MaskOptions(ratio=ratio, units_frac=frac, unit=unit,
                                                              segment_seconds=segment_seconds, seed=seed))
             masked = tmp / "masked" / src.name
             truth, removed = read_truth(tmp / "masked" / (src.stem + ".truth.h5"))

@@ -445,7 +445,7 @@ def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) ->
     out = {"values": int(hidden.sum()), "filled": int(done.size), "per_marker": per_marker}
     if len(quantities) == 1:  # one unit: one RMSE
         rmse, bins = rms_and_bins(quantities[0][1])
-        return {"rmse": rmse, "units": recording.units, **out, "bins": bins}
+        return {"rmse": rmse, "units": quantities[0][0], **out, "bins": bins}
     # a file of several units (an OpenSim .mot's markers in m among coordinates in degrees; BVH
     # positions and rotations): an RMSE per unit, never one number adding the two
     by_units = {units: dict(zip(("rmse", "bins"), rms_and_bins(cols))) for units, cols in quantities}

@@ -158,6 +158,46 @@ def test_a_frame_where_every_marker_is_missing():
     assert np.abs(result.values[others] - truth[others]).max() < 1e-6    # the marker's gap still exact
 
 
+def test_a_black_out_of_polynomial_motion_is_bridged_exactly():
+    """Every coordinate a quintic in time: the quintic spline through the frames around a
+    black-out reproduces it, the pretend black-outs say so (the line and the cubic miss them),
+    and the fill carries the curvature the line cannot; at a trial's end the nearest frame is held."""
+    from mocapfill.methods import blackouts
+    t = np.arange(300) / 100.0
+    coef = np.random.default_rng(3).normal(0, 50, (6, 12))
+    truth = np.column_stack([np.polyval(c, t - 1.5) for c in coef.T])
+    X = truth.copy()
+    empty = np.zeros(len(X), bool)
+    empty[120:160] = empty[280:] = True
+    X[empty] = np.nan
+    values, sd = blackouts.fill(X, X, empty)
+    line = np.column_stack([np.interp(np.arange(300), np.flatnonzero(~empty), X[~empty, c]) for c in range(12)])
+    assert np.abs(values[120:160] - truth[120:160]).max() < 1e-6 * np.abs(truth).max()
+    assert np.abs(line[120:160] - truth[120:160]).max() > 1.0  # mm: the line misses it
+    assert np.all(sd[120:160] < 1e-6 * np.abs(truth).max())    # and the pretend black-outs knew it
+    assert np.array_equal(values[280:], np.repeat(X[279:280], 20, axis=0))
+
+
+def test_black_outs_on_a_real_trial_beat_the_line_with_an_honest_sd():
+    """CMU 85_02 excerpt (a dance), black-outs of 5-40 frames: local bridges them from the motion
+    on both sides well below the line's error (0.38 x measured; it drew the line before, 1.6-1.9 x
+    interp on the shared trials), and its +-2 sd band holds most true values (92 % measured)."""
+    truth = formats.read(fixture("cmu_85_02_200.c3d")).values
+    X = truth.copy()
+    runs = [(20, 25), (60, 75), (110, 150), (175, 185)]
+    for a, b in runs:
+        X[a:b] = np.nan
+    hidden = np.isnan(X) & ~np.isnan(truth)
+    result = L.local_fill(X)
+    kept = np.flatnonzero(~np.isnan(X).all(axis=1))
+    line = np.column_stack([np.interp(np.arange(len(X)), kept, X[kept, c]) for c in range(X.shape[1])])
+    err = np.sqrt(np.mean((result.values - truth)[hidden] ** 2))
+    err_line = np.sqrt(np.mean((line - truth)[hidden] ** 2))
+    assert err < 0.6 * err_line, (err, err_line)
+    cover = np.mean(np.abs(result.values - truth)[hidden] <= 2 * result.sd[hidden])
+    assert 0.8 < cover <= 1.0, cover
+
+
 def test_template_fill_places_a_never_seen_marker_from_other_trials():
     """The same rigid body in two trials: a marker the target never sees is placed exactly."""
     donor = rigid_body_trial(seed=7)

@@ -41,7 +41,7 @@ import warnings
 
 import numpy as np
 
-from . import Completion, Method, factor_frames, positive
+from . import Completion, Method, blackouts, factor_frames, positive
 from ..recording import largest_steps, runs_of_true
 from .practitioners import Spline, pmm_predictions
 
@@ -561,8 +561,8 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
-        # frames where nothing is seen carry no neighbours: fill the others, then each coordinate
-        # of an empty frame by the line between the frames around it
+        # frames where nothing is seen carry no neighbours: fill the others, then the black-outs
+        # from the motion on both sides (blackouts.py; the line where that cannot be done)
         inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors, template,
                             shape, None if across is None else tuple(a[~empty] for a in across))
         values = np.full(X.shape, np.nan)
@@ -575,6 +575,11 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
             if ok.size:
                 values[empty, c] = np.interp(frames[empty], ok, values[ok, c])
                 sd[empty, c] = np.interp(frames[empty], ok, sd[ok, c])
+        known = ~np.isnan(values[~empty]).any(axis=0)  # coordinates filled at every other frame
+        if known.any():
+            bridged, bridged_sd = blackouts.fill(np.where(empty[:, None], np.nan, values[:, known]), X[:, known], empty)
+            values[:, known] = bridged
+            sd[:, known] = np.where(np.isnan(bridged_sd), sd[:, known], bridged_sd)
         return LocalFill(values, sd, *_gap_counts(X, values))
     frame_model = None
     if factors and np.isnan(X).any():
@@ -821,8 +826,9 @@ class Local(Method):
     # scaled with gap length where no pretend gap fits; opt-in template and shape; 5: the template
     # (a rigid group checked through the gap) and keep_shape on by default, predictors of long
     # gaps weighed by their wander, no regression where a gap outgrows the frames its marker is seen in;
-    # 6: the PCA predictor's axes with fixed signs (practitioners.principal_axes), markers fitted in mm
-    version = 6
+    # 6: the PCA predictor's axes with fixed signs (practitioners.principal_axes), markers fitted in mm;
+    # 7: black-outs bridged by splines weighted on pretend black-outs (blackouts.py), not the line
+    version = 7
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
