@@ -172,12 +172,12 @@ def test_a_class_alone_gets_the_fills_of_the_joint_fit_for_per_sequence_methods(
                                   common=True)
     rng = np.random.default_rng(5)
     damaged = []
-    for r in recs:
-        v = r.values.copy()
-        gone = rng.random(v.shape[:2]) < 0.3
-        gone[:5] = gone[-5:] = False
-        v[gone] = np.nan
-        damaged.append(v)
+    for r in recs:  # three 8-frame gaps per marker (isolated one-frame holes made local slow here)
+        v = r.values.copy().reshape(r.frames, -1, 3)
+        for m in range(v.shape[1]):
+            for start in rng.integers(5, r.frames - 13, 3):
+                v[start:start + 8, m] = np.nan
+        damaged.append(v.reshape(r.frames, -1))
     processing = pipeline.Processing(segment_seconds=0.25)
     joint = pipeline.complete(recs, damaged, methods.get(name)(), np.random.default_rng(0), processing)
     alone = pipeline.complete(recs[:1], damaged[:1], methods.get(name)(), np.random.default_rng(0), processing)

@@ -64,7 +64,7 @@ def test_kill_a_200_file_repair_halfway_then_skip_existing_gives_identical_files
     one of those is deleted too, the rerun with --skip-existing leaves every output (files and uncertainty; plots are off for time,
     their byte-identity is tested in test_cli) identical to an uninterrupted run."""
     inputs = many_inputs(tmp_path, 200)
-    args = ["repair", *inputs, "--jobs", "2", "--no-plots"]
+    args = ["repair", *inputs, "--jobs", "2", "--no-plots", "--no-validate"]  # validation: other tests
     ref = run_cli(*args, "-o", tmp_path / "ref")
     assert ref.returncode == 0, ref.stderr
     out = tmp_path / "out"

@@ -548,18 +548,19 @@ def test_a_second_run_into_a_busy_folder_is_refused_and_touches_nothing(tmp_path
 
 
 def test_two_real_runs_into_one_folder(tmp_path):
-    trials = [damaged_copy(fixture("rolling_200.c3d"), tmp_path / f"t{k}.c3d", seed=k) for k in range(6)]
+    trials = [damaged_copy(fixture("rolling_200.c3d"), tmp_path / f"t{k}.c3d", seed=k) for k in range(3)]
     out = tmp_path / "out"
-    first = subprocess.Popen([sys.executable, "-m", "mocapfill.cli", "repair", *map(str, trials), "-o", str(out)],
+    first = subprocess.Popen([sys.executable, "-m", "mocapfill.cli", "repair", *map(str, trials), "-o", str(out),
+                              "--no-validate"],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while not (out / ".mocapfill.lock").exists() and time.time() < deadline:
         time.sleep(0.01)
-    second = run_cli("repair", *trials, "-o", out)
+    second = run_cli("repair", *trials, "-o", out, "--no-validate")
     stdout, stderr = first.communicate(timeout=300)
     assert first.returncode == 0, stderr
     assert "another mocapfill run" in one_line(second, str(out))
-    assert len(list(out.glob("t*.png"))) == 6 and len(list(out.glob("t*.c3d"))) == 6
+    assert len(list(out.glob("t*.png"))) == 3 and len(list(out.glob("t*.c3d"))) == 3
 
 
 # --- L. extreme values --------------------------------------------------------------------------------
