@@ -63,7 +63,10 @@ def main():
             for frac in fracs:
                 damage(src, ratio, frac, args.segment_seconds, methods, seeds, say, args.unit)
     if args.out:
-        write_result(args.out, "The default repair against PredictMissingMarkers and interpolation on realistic damage",
+        title = ("Black-outs (every marker missing together): the default repair against interpolation, splines and "
+                 "PredictMissingMarkers" if args.unit == "frame" else
+                 "The default repair against PredictMissingMarkers and interpolation on realistic damage")
+        write_result(args.out, title,
                      "realistic_damage.py", sys.argv[1:], made_by, lines + ["```"])
 
 
