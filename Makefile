@@ -1,11 +1,11 @@
-# Two commands: `make demo` repairs the example recordings, `make test` runs the suite.
+# `make demo` repairs the example recordings, `make test` runs the suite, `make lint` runs ruff (CI runs both).
 # Both build .venv from nothing with the interpreter below.
 PYTHON ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 EXAMPLES := $(wildcard examples/*.c3d examples/*.csv examples/*.bvh)
 
-.PHONY: demo test clean
+.PHONY: demo test lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -26,6 +26,9 @@ demo: $(VENV)/.installed
 
 test: $(VENV)/.installed-test
 	$(BIN)/python -m pytest -q
+
+lint: $(VENV)/.installed-test
+	$(BIN)/ruff check mocapfill tests benchmarks
 
 clean:
 	rm -rf $(VENV) examples/out

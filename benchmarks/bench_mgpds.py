@@ -170,7 +170,7 @@ def main():
     bound_seconds = median_seconds(lambda: O @ F2)
     print(f"size N={N} T={T} D={D} Nh={K}, 60% missing")
     print(f"bounding product O @ F2 ({N}x{T * D} @ {T * D}x{K * K}): {bound_seconds:.3f} s")
-    del F2
+    F2 = None  # the product's operand freed before the fits
 
     for missing in (["markers", "entries"] if args.missing == "both" else [args.missing]):
         Y = damaged(rng, N, T, D, missing)
@@ -200,7 +200,7 @@ def main():
             c = get("mgpds")(n_factors=K).fit(Y, np.random.default_rng(2))
             print(f"  full fit, default settings: {time.perf_counter() - started:.1f} s, "
                   f"{c.info['iterations']} iterations")
-        del s, model
+        s = model = None  # freed before the next pattern
     if args.real:
         real_fit(args.real, args.K, args.D)
     if args.cuts:

@@ -191,7 +191,8 @@ def processing_options(f):
                      help="Fraction of a segment shared with the next one, blended on the way back (benchmark "
                           "default 0; repair default with a joint method 0.5).")(f)
     f = click.option("--segment-seconds", type=float, default=None,
-                     help="Cut long trials into segments of this many seconds (benchmark default: one file, one sequence; repair default with a joint method: 2 s segments, overlap 0.5, 30 fps).")(f)
+                     help="Cut long trials into segments of this many seconds (benchmark default: one file, one "
+                          "sequence; repair default with a joint method: 2 s segments, overlap 0.5, 30 fps).")(f)
     return f
 
 

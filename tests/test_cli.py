@@ -106,7 +106,6 @@ def _bad_inputs(tmp_path):
     (tmp_path / "ragged.csv").write_text("1,2,3\n4,5,6,7\n")
     (tmp_path / "broken.bvh").write_text(fixture("mocapbank_120.bvh").read_text().replace("}", "", 3))
     (tmp_path / "empty.c3d").write_bytes(b"")
-    rec = formats.read(fixture("gait-header.csv"))
     (tmp_path / "folder.c3d").mkdir()
     return ["truncated.c3d", "corrupt.c3d", "text.csv", "ragged.csv", "broken.bvh", "empty.c3d", "folder.c3d"]
 

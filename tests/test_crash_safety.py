@@ -61,8 +61,9 @@ def visible(folder):
 def test_kill_a_200_file_repair_halfway_then_skip_existing_gives_identical_files(tmp_path):
     """The default method with --jobs 2 on a 200-file archive, killed (SIGKILL, whole process
     group) once half the outputs exist: whatever exists under a final name is complete, and after
-    one of those is deleted too, the rerun with --skip-existing leaves every output (files and uncertainty; plots are off for time,
-    their byte-identity is tested in test_cli) identical to an uninterrupted run."""
+    one of those is deleted too, the rerun with --skip-existing leaves every output (files and
+    uncertainty; plots and validation are off for time, and tested in test_cli and
+    test_reliability) identical to an uninterrupted run."""
     inputs = many_inputs(tmp_path, 200)
     args = ["repair", *inputs, "--jobs", "2", "--no-plots", "--no-validate"]  # validation: other tests
     ref = run_cli(*args, "-o", tmp_path / "ref")

@@ -342,7 +342,9 @@ def test_local_uses_the_other_repetitions_where_neighbours_are_missing():
     alone = [method.fill_trial(d).values for d in damaged]
     helped = [method.fill_trial(d, across=(a, c)).values for d, a, c in zip(damaged, *across)]
     gone = np.concatenate([np.isnan(d) for d in damaged])
-    err = lambda fills: np.sqrt(np.mean((np.concatenate(fills) - np.concatenate(truth))[gone] ** 2))
+
+    def err(fills):
+        return np.sqrt(np.mean((np.concatenate(fills) - np.concatenate(truth))[gone] ** 2))
     assert err(helped) < 0.5 * err(alone), (err(helped), err(alone))
 
 

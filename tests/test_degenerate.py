@@ -102,9 +102,10 @@ def test_two_identical_sequences(name):
 @pytest.mark.parametrize("scale", [1e3, 1e-9])  # coordinates of about 10^6 mm and 10^-6 mm
 def test_extreme_coordinate_scales(name, scale):
     """Finite fills at 10^3 and 10^-9 times the size. Normalisation makes the methods without
-    physical hyper-parameters scale with the data (pmm's weight scale, which local's PCA part
-    uses too, and kalman's observation noise are in mm, so they rightly are not scale-free; the VB factor models see inputs equal to
-    round-off, which their non-convex iterations amplify, so only finiteness is asserted for
+    physical hyper-parameters scale with the data (pmm's weight scale, which local's PCA part uses
+    too, and kalman's observation noise are in mm, so they rightly are not scale-free; the VB factor
+    models see inputs equal to round-off, which their non-convex iterations amplify, so only
+    finiteness is asserted for
     them)."""
     outcomes, fills = [], []
     for s in (1.0, scale):

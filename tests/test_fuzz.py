@@ -323,7 +323,8 @@ def opensim_corpus():
         bad[3] = f"nRows={['x', '-1', '1e9', '7'][k % 4]}\n"
         cases.append((f"counts{k}", "".join(bad), False))
     labels = lines[end + 1]
-    cases.append(("no-time-column", "".join(lines[:end + 1]) + labels.replace("time", "t1me", 1) + "".join(lines[end + 2:]), True))
+    no_time = "".join(lines[:end + 1]) + labels.replace("time", "t1me", 1) + "".join(lines[end + 2:])
+    cases.append(("no-time-column", no_time, True))
     cases.append(("duplicate-labels", "".join(lines[:end + 1]) + labels.replace("pelvis_list", "pelvis_tilt", 1)
                   + "".join(lines[end + 2:]), False))
     cases.append(("no-endheader", "".join(lines[:end] + lines[end + 1:]), True))

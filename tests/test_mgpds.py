@@ -231,7 +231,8 @@ def test_vbmc_recovers_a_low_rank_matrix_and_its_rank():
 def test_batched_posteriors_match_dense_inverses():
     """_solve_batch (packed precisions, chunks, two threads, rows sharing a precision) against
     np.linalg.inv one matrix at a time; and the packed helpers against their full forms."""
-    from mocapfill.methods.gpfactor import CHUNK, _solve_batch
+    from mocapfill.methods.spd import CHUNK
+    from mocapfill.methods.spd import solve_batch as _solve_batch
     from mocapfill.methods.packed import inner_weights, packed_second_moments, unpack, upper_positions
     rng = np.random.default_rng(3)
     K, distinct = 6, 2 * CHUNK + 7
@@ -333,6 +334,17 @@ def test_spd_gaussian_moments_against_dense(use_lapack):
     with pytest.raises(np.linalg.LinAlgError):
         spd.gaussian_moments(pack_upper(bad, np.empty_like(packed)), diagonal, rhs.copy(), starts, counts,
                              rows_out, second, use_lapack=use_lapack)
+    # shapes are checked at entry on both paths: a `second` two rows short, rows past rhs's end,
+    # a triangle of the wrong size, a diagonal of the wrong length
+    wrong = {"second": (packed, diagonal, rhs.copy(), starts, counts, rows_out, second[:-2]),
+             "counts": (packed, diagonal, rhs.copy(), starts, counts + 1, rows_out, second),
+             "packed": (packed[:, :-1], diagonal, rhs.copy(), starts, counts, rows_out, second[:, :-1]),
+             "diagonal": (packed, diagonal[:-1], rhs.copy(), starts, counts, rows_out, second)}
+    for name, args in wrong.items():
+        with pytest.raises(ValueError):
+            spd.gaussian_moments(*args, use_lapack=use_lapack)
+    with pytest.raises(ValueError):
+        spd.factor_solve_invert(np.ascontiguousarray(prec), rhs[:-2].copy(), starts, counts, use_lapack=use_lapack)
 
 
 @pytest.mark.parametrize("name", ["mgpds", "multigp", "ssgp", "ibpgp"])

@@ -87,7 +87,10 @@ def _naive_rts(Z, m, V, Q, r, p0):
             x, P = x_pred + K @ (Z[t, o] - H @ x_pred - m[o]), (np.eye(d) - K @ H) @ P_pred
         else:
             x, P = x_pred, P_pred
-        xs.append(x); Ps.append(P); xp.append(x_pred); Pp.append(P_pred)
+        xs.append(x)
+        Ps.append(P)
+        xp.append(x_pred)
+        Pp.append(P_pred)
     sx, sP = list(xs), list(Ps)
     for t in range(T - 2, -1, -1):
         J = Ps[t] @ np.linalg.inv(Pp[t + 1])

@@ -57,7 +57,8 @@ def read(path: Path, rate=None, mode: str = "angles") -> Recording:
         notes.append(f"the AMC stores no rate: {rate:g} Hz ({'from its name' if named else 'the CMU rate'}; "
                      f"say otherwise with --rate)")
     angle_units = "rad" if skeleton["radians"] else "deg"
-    source = {"reader": "amc", "lines": lines, "where": where, "encoding": encoding, "skeleton": str(skeleton_path), "header_notes": notes}
+    source = {"reader": "amc", "lines": lines, "where": where, "encoding": encoding, "skeleton": str(skeleton_path),
+              "header_notes": notes}
     if mode == "angles":
         return Recording(frames, skeleton["channels"], rate, angle_units, "channels", source=source)
     if np.isnan(frames).any():
@@ -171,7 +172,7 @@ def _motion(path: Path, lines: list[str], skeleton: dict):
     for name in skeleton["order"]:
         offset[name] = at
         at += len(dofs[name])
-    rows, where_line, where_token = [], [], []
+    rows = []
     current = None
     for k, raw in enumerate(lines):
         line = raw.strip()

@@ -2,13 +2,14 @@
 keys `nRows=`, `nColumns=`, `inDegrees=`, `version=`, or the old SIMM header's `datacolumns`,
 `datarows`, `range`), then a tab-separated column-label line starting with `time` and one row per
 time sample. Every column but time is a channel (joint coordinates in degrees or radians as
-`inDegrees` says, translations, forces): the recording's kind is `channels`, and `local` fills
-each with a PCHIP spline. Three consecutive columns `NAME_tx`, `NAME_ty`, `NAME_tz` are one point's
+`inDegrees` says, translations, forces): the recording's kind is `channels`, and `local` fills each
+with a PCHIP spline. Three consecutive columns `NAME_tx`, `NAME_ty`, `NAME_tz` are one point's
 position, in metres (OpenSim's lengths are S.I.): a marker of an IK .mot, or the pelvis origin's
 `pelvis_tx/ty/tz`, which is a point as much as a marker is. They are the recording's
-`marker_columns`, fitted as markers, apart from the coordinates (pipeline.complete). Duplicate column names get a suffix (`.2`); the counts
-are what the file holds (`info` notes an `nColumns`/`nRows` that disagrees); the rate comes from
-the time column. Missing: an empty cell or `NaN`.
+`marker_columns`, fitted as markers, apart from the coordinates (pipeline.complete). Duplicate
+column names get a suffix (`.2`); the counts are what the file holds (`info` notes an
+`nColumns`/`nRows` that disagrees); the rate comes from the time column. Missing: an empty cell or
+`NaN`.
 
 Writing keeps every header line and observed cell byte for byte and replaces only the cells that
 changed; a value `mask` removes becomes `NaN` (the token OpenSim itself reads as missing).

@@ -9,10 +9,11 @@
     1  0.000  x  y  z  x  y  z ...
 
 Tab-separated; the key and value lines are matched by position after dropping empty cells (some
-writers right-align the values with extra tabs). Missing: an empty cell or `NaN` in any case; a
-row with fewer cells than the header names, or numbers past them, is refused. The marker count is what the name and X1/Y1/Z1 lines hold,
-never the header's NumMarkers, and the frames are the rows there are, whatever NumFrames says
-(`info` notes a header that disagrees). The rate is DataRate, the units Units.
+writers right-align the values with extra tabs). Missing: an empty cell or `NaN` in any case; a row
+with fewer cells than the header names, or numbers past them, is refused. The marker count is what
+the name and X1/Y1/Z1 lines hold, never the header's NumMarkers, and the frames are the rows there
+are, whatever NumFrames says (`info` notes a header that disagrees). The rate is DataRate, the units
+Units.
 
 Writing keeps every byte of the header and of the observed cells and replaces only the cells that
 changed (the gaps).

@@ -6,8 +6,8 @@ files, prints, or touches global random state.
 
 `context` (optional) says what the normalised numbers are: `Y * units_per_value + offset` is the
 data in its own units, in mm for markers whatever the file's units (methods with physical
-hyper-parameters, such as a weight scale in mm or distances between markers, need it) and `kind` is "markers" (D = 3 x markers, XYZ each) or
-"channels".
+hyper-parameters, such as a weight scale in mm or distances between markers, need it) and `kind` is
+"markers" (D = 3 x markers, XYZ each) or "channels".
 
 A method fills every missing entry unless it cannot: then it leaves those entries NaN and says
 why in `info["unfilled"]`, and the caller reports them; a NaN without a reason is an error.

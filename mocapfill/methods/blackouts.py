@@ -9,8 +9,9 @@ pretend black-outs of the same length and window placed near the real one, where
 not empty (weight 1 / RMS^2, local's weighting): a quintic carries the velocity and curvature of
 a short black-out through it, a long one is better bridged by a cubic or the line. The sd is the
 pretend black-outs' RMS error of the weighted fill, per frame of the gap and scaled per
-coordinate (where none can be placed, how far the orders' fills disagree: a rough sd). Measured on the shared trials (docs/results/blackouts): 0.53-0.64 x interp on 0.4-s
-black-outs, 0.78-0.85 x on 1-s ones, where the line the default drew before was 1.55-1.87 x.
+coordinate (where none can be placed, how far the orders' fills disagree: a rough sd). Measured on
+the shared trials (docs/results/blackouts): 0.57-0.60 x interp on 0.4-s black-outs, 0.78-0.83 x
+on 1-s ones, where the line the default drew before was 1.45-1.76 x.
 
 A black-out at a trial's start or end (nothing on one side) keeps the nearest frame; one with
 fewer than three frames on either side in its window (black-outs a frame apart) gets the line.

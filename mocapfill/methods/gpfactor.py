@@ -36,11 +36,9 @@ from . import Completion, Method, positive, spd
 from .packed import (
     diagonal_positions,
     inner_weights,
-    pack_upper,
     packed_outer,
     packed_second_moments,
     unpack,
-    unpack_upper,
 )
 
 JITTER = 1e-6
@@ -82,10 +80,14 @@ class GPDSPrior:
     def unpack(self, theta):
         Q, M, T = self.Q, self.M, self.T
         i = 0
-        se = theta[i:i + 1 + Q]; i += 1 + Q
-        kt = theta[i:i + 4]; i += 4
-        Z = theta[i:i + M * Q].reshape(M, Q); i += M * Q
-        mubar = theta[i:i + T * Q].reshape(T, Q); i += T * Q
+        se = theta[i:i + 1 + Q]
+        i += 1 + Q
+        kt = theta[i:i + 4]
+        i += 4
+        Z = theta[i:i + M * Q].reshape(M, Q)
+        i += M * Q
+        mubar = theta[i:i + T * Q].reshape(T, Q)
+        i += T * Q
         log_lam = theta[i:i + T * Q].reshape(T, Q)
         return se, kt, Z, mubar, log_lam
 
@@ -367,7 +369,7 @@ class GPFactorModel(Method):
         if weight != 1.0:
             W2 *= weight
         # into the same buffer every time: a fresh 100 MB result costs its page faults again
-        s.OW2 = np.matmul(O.T, W2, out=_buffer(s.buffers, "OW2", (O.shape[1], W2.shape[1])))
+        s.OW2 = np.matmul(O.T, W2, out=spd.buffer(s.buffers, "OW2", (O.shape[1], W2.shape[1])))
         s.OW2_weight = weight
 
     def _masked_w2_rows(self, s):
@@ -379,7 +381,7 @@ class GPFactorModel(Method):
         """Eqs. 6.19-6.23: V_n = beta sum_obs <f f^T>, c_n = beta sum_obs y <f>."""
         c = s.beta * (s.Y @ s.mf)
         masked = s.O @ s.F2  # eq. 6.22 on the packed <f_ti f_ti^T>: the bounding BLAS product
-        s.Sw, s.mw, s.logdet_w = _solve_batch(masked, c, s.K, s.beta, s.gamma)
+        s.Sw, s.mw, s.logdet_w = spd.solve_batch(masked, c, s.K, s.beta, s.gamma)
 
     def _update_f(self, s):
         """Eqs. 6.24-6.28 (L_ti, z_ti for the ERRATA's L_n, z_n)."""
@@ -387,7 +389,7 @@ class GPFactorModel(Method):
         self._update_masked_w2(s, weight=s.beta)  # the precisions' beta sum_obs <w w^T>
         z = s.beta * (s.Y.T @ s.mw)
         rhs = s.mphi.reshape(-1, K) * s.eta[None] + z
-        s.var_f, s.mf, s.logdet_f, s.F2 = _solve_batch(s.OW2, rhs, K, 1.0, s.eta, inverse=s.pattern_of,
+        s.var_f, s.mf, s.logdet_f, s.F2 = spd.solve_batch(s.OW2, rhs, K, 1.0, s.eta, inverse=s.pattern_of,
                                                     buffers=s.buffers, packed_out=True)
 
     def _update_u(self, s):
@@ -581,102 +583,6 @@ class GPFactorModel(Method):
 
 def _gamma_entropy(shape, rate):
     return shape - np.log(rate) + gammaln(shape) + (1 - shape) * digamma(shape)
-
-
-CHUNK = 256  # precisions per pass: temporaries of 8 MB are reused by the allocator, where
-# whole-stack temporaries (200 MB at the thesis's size) cost a page fault per 4 kB every time
-
-
-def _solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0, diagonal=None,
-                 inverse=None, buffers: dict | None = None, packed_out: bool = False):
-    """Gaussian posteriors from their precisions: covariances, means (cov @ rhs) and
-    log-determinants of the covariances.
-
-    The precisions are scale * packed with `diagonal` added (packed rows, packed.py); with
-    `inverse`, they are the distinct ones and row x of the result uses precision inverse[x] (the
-    coordinates of a marker share their observation pattern). The covariances come back as
-    [X, K, K]; with `packed_out`, only their diagonals [X, K] (the variances), and after the
-    log-determinants the packed second moments m m^T + S [X, K(K+1)/2] (spd.gaussian_moments,
-    one pass per matrix). `buffers` keeps the big outputs from one call to the next (the caller
-    must be done with the previous ones)."""
-    buffers = {} if buffers is None else buffers
-    n, X, P = len(packed), len(rhs), K * (K + 1) // 2
-    diagonal = np.zeros(K) if diagonal is None else diagonal
-    if inverse is None:
-        order, counts = None, np.ones(n, dtype=np.intp)
-        solved = np.array(rhs, dtype=float, order="C")
-    else:  # the rows sharing a precision, together: one solve with several right-hand sides
-        order = np.argsort(inverse, kind="stable")
-        counts = np.bincount(inverse, minlength=n)
-        solved = np.ascontiguousarray(rhs[order], dtype=float)
-    starts = np.cumsum(counts) - counts
-    logdet = np.empty(n)
-    if packed_out:
-        second = _buffer(buffers, "second", (X, P))
-        rows_out = np.arange(X) if order is None else order  # sorted row r is row order[r]
-        # spd.gaussian_moments takes unscaled precisions: callers in a hurry fold the scale in
-        packed = np.ascontiguousarray(packed if scale == 1.0 else scale * packed, dtype=float)
-
-        def moments(part):
-            logdet[part] = spd.gaussian_moments(packed[part], diagonal, solved, starts[part], counts[part],
-                                                rows_out, second)
-
-        _two_threads(moments, n)
-    else:
-        mats = _buffer(buffers, "mats", (n, K, K))  # upper triangles: each precision, then its inverse
-
-        def factor(part):
-            for start in range(part.start, part.stop, CHUNK):
-                block = slice(start, min(start + CHUNK, part.stop))
-                unpack_upper(packed[block], mats[block], scale, diagonal)
-                logdet[block] = -spd.factor_solve_invert(mats[block], solved, starts[block], counts[block])
-
-        _two_threads(factor, n)
-    if order is None:
-        mean = solved
-    else:
-        mean = np.empty_like(solved)
-        mean[order] = solved
-        logdet = logdet[inverse]
-    if packed_out:
-        # the variances from the second moments: (m^2 + S_kk) - m^2 loses digits only where
-        # S_kk << m^2, and the sums that read var_f add m^2 back
-        return second[:, diagonal_positions(K)] - mean ** 2, mean, logdet, second
-    cov = unpack(pack_upper(mats, np.empty((n, P))), K)
-    return (cov if inverse is None else cov[inverse]), mean, logdet
-
-
-def _two_threads(work, n: int):
-    """work(slice) over range(n), split in two threads when that is worth it (ctypes LAPACK calls,
-    numpy's batched loops and einsum release the GIL: two threads on two cores), and not inside
-    a task that shares the cores with others (parallel.py gives those one BLAS thread).
-
-    BLAS runs one thread meanwhile: the work is many small calls, and a threaded LAPACK call in
-    each of two threads oversubscribes the cores (spd.py's loop ran 2.7 times slower so); even
-    unsplit, small calls right after a big threaded product ran 7 times slower (168 solves of
-    64 x 64: 0.13 s against 0.02 s) while OpenBLAS's idle workers still spun."""
-    from concurrent.futures import ThreadPoolExecutor
-
-    from threadpoolctl import threadpool_limits
-    split = n >= 2 * CHUNK and _blas_threads() > 1
-    with threadpool_limits(limits=1, user_api="blas"):
-        if not split:
-            work(slice(0, n))
-            return
-        with ThreadPoolExecutor(2) as pool:
-            list(pool.map(work, (slice(0, n // 2), slice(n // 2, n))))
-
-
-def _blas_threads() -> int:
-    from threadpoolctl import threadpool_info
-    return max((lib.get("num_threads", 1) for lib in threadpool_info() if lib.get("user_api") == "blas"), default=1)
-
-
-def _buffer(buffers: dict, name: str, shape: tuple) -> np.ndarray:
-    array = buffers.get(name)
-    if array is None or array.shape != shape:
-        array = buffers[name] = np.empty(shape)
-    return array
 
 
 class VBMC(GPFactorModel):

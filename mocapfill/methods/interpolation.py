@@ -48,7 +48,9 @@ def laplace_fill(columns: np.ndarray) -> np.ndarray:
         t = rows_t + offset
         idx = unknown[rows_c, t]
         is_unknown = idx >= 0
-        ri.append(eq[is_unknown]); ci.append(idx[is_unknown]); data.append(np.full(is_unknown.sum(), weight))
+        ri.append(eq[is_unknown])
+        ci.append(idx[is_unknown])
+        data.append(np.full(is_unknown.sum(), weight))
         rhs[~is_unknown] -= weight * X[rows_c[~is_unknown], t[~is_unknown]]
     A = scipy.sparse.csr_matrix((np.concatenate(data), (np.concatenate(ri), np.concatenate(ci))),
                                 shape=(n_eq, int(todo.sum())))

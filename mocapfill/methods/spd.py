@@ -27,6 +27,8 @@ import functools
 
 import numpy as np
 
+from .packed import diagonal_positions, pack_upper, unpack, unpack_upper
+
 # the routines used, with their C signatures in SciPy's capsules (LP64: int is 32 bits); every
 # argument is passed as a pointer (Fortran calling convention)
 _LAPACK = "__pyx_t_5scipy_6linalg_13cython_lapack_d *"
@@ -85,10 +87,13 @@ def factor_solve_invert(mats: np.ndarray, rhs: np.ndarray, starts: np.ndarray, c
     rhs[starts[x]:starts[x] + counts[x]] (rows) become A^-1 times themselves, and the upper
     triangle of mats[x] becomes that of A^-1. Returns log|A| per matrix. Raises
     np.linalg.LinAlgError for a matrix that is not positive definite."""
+    if mats.ndim != 3 or mats.shape[1] != mats.shape[2]:
+        raise ValueError(f"factor_solve_invert: mats must be [n, K, K], not {mats.shape}")
     n, K = len(mats), mats.shape[-1]
     if not (mats.flags.c_contiguous and rhs.flags.c_contiguous) or mats.dtype != np.float64 \
             or rhs.dtype != np.float64:
         raise ValueError("factor_solve_invert needs C-contiguous float64 arrays")
+    _check_rows("factor_solve_invert", rhs, K, starts, counts, n)
     routines = _routines() if use_lapack else None
     if routines is None:
         return _numpy_factor_solve_invert(mats, rhs, starts, counts)
@@ -111,6 +116,18 @@ def factor_solve_invert(mats: np.ndarray, rhs: np.ndarray, starts: np.ndarray, c
         matrix.value = base + x * step
         potri(uplo, k, matrix, k, i)
     return logdet
+
+
+def _check_rows(name: str, rhs: np.ndarray, K: int, starts, counts, n: int) -> None:
+    """Every shape the LAPACK loops would trust: without this a short array is written past its
+    end by the ctypes path (the numpy path raises)."""
+    starts, counts = np.asarray(starts), np.asarray(counts)
+    if rhs.ndim != 2 or rhs.shape[1] != K:
+        raise ValueError(f"{name}: rhs must be [rows, {K}], not {rhs.shape}")
+    if starts.shape != (n,) or counts.shape != (n,):
+        raise ValueError(f"{name}: starts and counts must give each of the {n} matrices its rows")
+    if n and (counts.min() < 0 or starts.min() < 0 or (starts + counts).max() > len(rhs)):
+        raise ValueError(f"{name}: starts and counts name rows outside the {len(rhs)} rows of rhs")
 
 
 def _numpy_factor_solve_invert(mats, rhs, starts, counts):
@@ -149,10 +166,22 @@ def gaussian_moments(packed: np.ndarray, diagonal: np.ndarray, rhs: np.ndarray, 
     call per matrix more (a scaling, a copy of the diagonal) cost 25-45 ms over 6 510 matrices,
     measured; the caller folds any scale into the precisions and reads the variances off the
     second moments."""
+    if packed.ndim != 2 or rhs.ndim != 2 or second.ndim != 2:
+        raise ValueError("gaussian_moments: packed, rhs and second must be 2-d")
     n, P = packed.shape
     K = rhs.shape[1]
+    if P != K * (K + 1) // 2 or second.shape[1] != P:
+        raise ValueError(f"gaussian_moments: packed rows of {P} and second rows of {second.shape[1]} do not hold "
+                         f"the {K * (K + 1) // 2} entries of a {K} x {K} triangle")
+    if np.shape(diagonal) not in ((), (K,)):
+        raise ValueError(f"gaussian_moments: diagonal must be a number or {K} numbers, not shape {np.shape(diagonal)}")
     if not all(a.flags.c_contiguous and a.dtype == np.float64 for a in (packed, rhs, second)):
         raise ValueError("gaussian_moments needs C-contiguous float64 arrays")
+    _check_rows("gaussian_moments", rhs, K, starts, counts, n)
+    rows_out = np.asarray(rows_out)
+    if rows_out.shape != (len(rhs),) or (rows_out.size and (rows_out.min() < 0 or rows_out.max() >= len(second))):
+        raise ValueError(f"gaussian_moments: rows_out must give each of the {len(rhs)} rows of rhs a row of "
+                         f"second (which has {len(second)})")
     routines = _routines() if use_lapack else None
     if routines is None:
         return _numpy_gaussian_moments(packed, diagonal, rhs, starts, counts, rows_out, second)
@@ -199,7 +228,7 @@ def gaussian_moments(packed: np.ndarray, diagonal: np.ndarray, rhs: np.ndarray, 
 
 def _numpy_gaussian_moments(packed, diagonal, rhs, starts, counts, rows_out, second):
     """gaussian_moments with numpy's batched loops (LU inverse)."""
-    from .packed import pack_upper_plus_outer, unpack
+    from .packed import pack_upper_plus_outer
     K = rhs.shape[1]
     prec = unpack(packed, K) + np.diag(np.broadcast_to(diagonal, (K,)))
     cov = np.linalg.inv(prec)
@@ -207,3 +236,101 @@ def _numpy_gaussian_moments(packed, diagonal, rhs, starts, counts, rows_out, sec
     rhs[rows] = np.einsum("xij,xj->xi", cov[owner], rhs[rows])
     second[np.asarray(rows_out)[rows]] = pack_upper_plus_outer(cov[owner], rhs[rows], np.empty((len(rows), packed.shape[1])))
     return -2.0 * np.log(np.einsum("xii->xi", np.linalg.cholesky(prec))).sum(axis=1)  # raises if not SPD
+
+
+# ---- batches of Gaussian posteriors, in two threads where that pays (the GP factor models)
+
+CHUNK = 256  # precisions per pass: temporaries of 8 MB are reused by the allocator, where
+# whole-stack temporaries (200 MB at the thesis's size) cost a page fault per 4 kB every time
+
+
+def solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0, diagonal=None,
+                 inverse=None, buffers: dict | None = None, packed_out: bool = False):
+    """Gaussian posteriors from their precisions: covariances, means (cov @ rhs) and
+    log-determinants of the covariances.
+
+    The precisions are scale * packed with `diagonal` added (packed rows, packed.py); with
+    `inverse`, they are the distinct ones and row x of the result uses precision inverse[x] (the
+    coordinates of a marker share their observation pattern). The covariances come back as
+    [X, K, K]; with `packed_out`, only their diagonals [X, K] (the variances), and after the
+    log-determinants the packed second moments m m^T + S [X, K(K+1)/2] (gaussian_moments,
+    one pass per matrix). `buffers` keeps the big outputs from one call to the next (the caller
+    must be done with the previous ones)."""
+    buffers = {} if buffers is None else buffers
+    n, X, P = len(packed), len(rhs), K * (K + 1) // 2
+    diagonal = np.zeros(K) if diagonal is None else diagonal
+    if inverse is None:
+        order, counts = None, np.ones(n, dtype=np.intp)
+        solved = np.array(rhs, dtype=float, order="C")
+    else:  # the rows sharing a precision, together: one solve with several right-hand sides
+        order = np.argsort(inverse, kind="stable")
+        counts = np.bincount(inverse, minlength=n)
+        solved = np.ascontiguousarray(rhs[order], dtype=float)
+    starts = np.cumsum(counts) - counts
+    logdet = np.empty(n)
+    if packed_out:
+        second = buffer(buffers, "second", (X, P))
+        rows_out = np.arange(X) if order is None else order  # sorted row r is row order[r]
+        # spd.gaussian_moments takes unscaled precisions: callers in a hurry fold the scale in
+        packed = np.ascontiguousarray(packed if scale == 1.0 else scale * packed, dtype=float)
+
+        def moments(part):
+            logdet[part] = gaussian_moments(packed[part], diagonal, solved, starts[part], counts[part],
+                                                rows_out, second)
+
+        two_threads(moments, n)
+    else:
+        mats = buffer(buffers, "mats", (n, K, K))  # upper triangles: each precision, then its inverse
+
+        def factor(part):
+            for start in range(part.start, part.stop, CHUNK):
+                block = slice(start, min(start + CHUNK, part.stop))
+                unpack_upper(packed[block], mats[block], scale, diagonal)
+                logdet[block] = -factor_solve_invert(mats[block], solved, starts[block], counts[block])
+
+        two_threads(factor, n)
+    if order is None:
+        mean = solved
+    else:
+        mean = np.empty_like(solved)
+        mean[order] = solved
+        logdet = logdet[inverse]
+    if packed_out:
+        # the variances from the second moments: (m^2 + S_kk) - m^2 loses digits only where
+        # S_kk << m^2, and the sums that read var_f add m^2 back
+        return second[:, diagonal_positions(K)] - mean ** 2, mean, logdet, second
+    cov = unpack(pack_upper(mats, np.empty((n, P))), K)
+    return (cov if inverse is None else cov[inverse]), mean, logdet
+
+
+def two_threads(work, n: int):
+    """work(slice) over range(n), split in two threads when that is worth it (ctypes LAPACK calls,
+    numpy's batched loops and einsum release the GIL: two threads on two cores), and not inside
+    a task that shares the cores with others (parallel.py gives those one BLAS thread).
+
+    BLAS runs one thread meanwhile: the work is many small calls, and a threaded LAPACK call in
+    each of two threads oversubscribes the cores (spd.py's loop ran 2.7 times slower so); even
+    unsplit, small calls right after a big threaded product ran 7 times slower (168 solves of
+    64 x 64: 0.13 s against 0.02 s) while OpenBLAS's idle workers still spun."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from threadpoolctl import threadpool_limits
+    split = n >= 2 * CHUNK and blas_threads() > 1
+    with threadpool_limits(limits=1, user_api="blas"):
+        if not split:
+            work(slice(0, n))
+            return
+        with ThreadPoolExecutor(2) as pool:
+            list(pool.map(work, (slice(0, n // 2), slice(n // 2, n))))
+
+
+def blas_threads() -> int:
+    from threadpoolctl import threadpool_info
+    return max((lib.get("num_threads", 1) for lib in threadpool_info() if lib.get("user_api") == "blas"), default=1)
+
+
+def buffer(buffers: dict, name: str, shape: tuple) -> np.ndarray:
+    array = buffers.get(name)
+    if array is None or array.shape != shape:
+        array = buffers[name] = np.empty(shape)
+    return array
