@@ -25,6 +25,9 @@ Choices where the text is silent or garbled (each noted where it is used):
 """
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import numpy as np
 import scipy.optimize
 import scipy.sparse
@@ -224,8 +227,80 @@ def collapsed_objective(prior, theta, eta: float, F: np.ndarray, want_grad: bool
     return value, prior.gradient(theta, cache, g0, G1, G2, GK)
 
 
-class _State:
-    pass
+@dataclasses.dataclass(eq=False)
+class FactorState:
+    """The variational state of one fit (thesis 6.2.3), shared by every model of this family.
+    Shapes: N sequences, T frames, D dimensions, K factors, M inducing points; columns (t, i) of
+    the T.D flattened values in frame-major order."""
+
+    # sizes and data
+    N: int = 0
+    T: int = 0
+    D: int = 0
+    K: int = 0
+    M: int = 0
+    O: Any = None            # [N, T.D] 1 where observed (eq. 6.7's mask)
+    Y: Any = None            # [N, T.D] observed values (normalised), 0 where missing
+    nobs: float = 0.0        # number of observed values
+    yy: float = 0.0          # sum of squared observed values
+    t: Any = None            # [T] frame times on [0, 1], the GP's input
+    # observation patterns: columns observed in the same sequences share q(f_ti)'s precision (eq. 6.27)
+    pattern_first: Any = None  # [P] one column of each distinct pattern (None: every column its own)
+    pattern_of: Any = None     # [T.D] the pattern of each column
+    pattern_sum: Any = None    # sparse [P, T.D]: sums columns into patterns
+    O_patterns: Any = None     # [N, P] the mask of each pattern
+    # q(W): rows w_n ~ N(mw[n], Sw[n]) (eqs. 6.19-6.23)
+    mw: Any = None           # [N, K]
+    Sw: Any = None           # [N, K, K]
+    logdet_w: Any = None     # [N] log|Sw[n]|
+    # q(F): rows f_ti ~ N(mf, S_ti) (eqs. 6.24-6.28), S kept as variances and packed second moments
+    mf: Any = None           # [T.D, K]
+    var_f: Any = None        # [T.D, K] diagonal of S_ti
+    F2: Any = None           # [T.D, K(K+1)/2] packed <f_ti f_ti^T> (packed.py)
+    logdet_f: Any = None     # [T.D] log|S_ti|
+    OW2: Any = None          # [T.D or P, K(K+1)/2] eq. 6.27's masked sum of <w_n w_n^T>, packed
+    OW2_weight: Any = None   # the scale OW2 was last computed with
+    weights: Any = None      # [K(K+1)/2] weights turning packed products into traces (packed.py)
+    esq: float = 0.0         # <sum of squared errors over the observed values> (eq. 6.36's numerator)
+    # precisions: q(gamma_j) ARD on W (eq. 6.37), q(eta_j) on F about phi (eq. 6.38), q(beta) noise (6.36)
+    gamma: Any = None        # [K] <gamma>
+    gamma_shape: Any = None
+    gamma_rate: Any = None
+    eta: Any = None          # [K] <eta>
+    eta_shape: Any = None
+    eta_rate: Any = None
+    beta: float = 1.0        # <beta>
+    beta_shape: float = 0.0
+    beta_rate: float = 0.0
+    # the factor priors phi_j (GPDS or GP, eqs. 6.10-6.18) and q(u_j) (eqs. 6.29-6.35)
+    priors: Any = None       # [K] GPDSPrior / GPPrior: kernel, Z_j, q(X_j)
+    stats: Any = None        # [K] psi statistics of each prior
+    white: Any = None        # [K] each K_MM's Cholesky factor and whitened statistics (whiten)
+    u_mean: Any = None       # [K] of [M, D] whitened mean of q(u_j)
+    u_cov: Any = None        # [K] of [M, M] whitened covariance of q(u_j)
+    u_logdet: Any = None     # [K]
+    mphi: Any = None         # [T, D, K] <phi> (eq. 6.32)
+    fphi: Any = None         # [K] sum_i <(f_ij - phi_ij)^T (f_ij - phi_ij)> (ERRATA, eq. 6.38)
+    # SS-GP and IBP-GP (sparseloadings.py): spike-and-slab loadings
+    omega: Any = None        # [N, K] q(h_nj = 1)
+    m_hat: Any = None        # [N, K] slab means
+    s_hat: Any = None        # [N, K] slab variances
+    q0: Any = None           # [K] precision of q(w | h = 0)
+    tau1: Any = None         # [K] Beta (or stick-breaking) posterior parameters of the activations
+    tau2: Any = None
+    updates: int = 0
+    # AR1 (autoregressive.py): random-walk factors with a Normal-Gamma prior
+    lam: Any = None          # [K] <lambda>, the random walk's precision
+    ng_beta: Any = None
+    ng_mean: Any = None
+    ng_shape: Any = None
+    ng_rate: Any = None
+    rw_first: Any = None     # [D, K] first frame's factor means
+    rw_first_var: Any = None
+    rw_steps: Any = None     # [D, K] expected squared steps
+    # bookkeeping
+    buffers: dict = dataclasses.field(default_factory=dict)  # big outputs reused between iterations
+    hyper_rounds_undone: int = 0
 
 
 # the big parts of the state a hyper-parameter round leaves alone (not copied to undo one)
@@ -269,7 +344,7 @@ class GPFactorModel(Method):
             raise MethodError(f"{self.name}: {K} factors for {T * D} values per sequence; use --param n_factors=N "
                               f"with N <= {T * D}")
         M = self._inducing_count(T)
-        s = _State()
+        s = FactorState()
         s.N, s.T, s.D, s.K, s.M = N, T, D, K, M
         s.O = (~np.isnan(Y)).reshape(N, T * D).astype(float)
         s.Y = np.where(np.isnan(Y), 0.0, Y).reshape(N, T * D)

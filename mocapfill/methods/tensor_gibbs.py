@@ -38,6 +38,9 @@ Hyper-priors where the text is silent: mu_0 = 0, beta_0 = 1, W_0 = I, nu_0 = the
 """
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import numpy as np
 
 from ..errors import MethodError
@@ -104,8 +107,47 @@ def _spd_inverse(A):
 
 # ---------------------------------------------------------------- the samplers
 
-class _State:
-    pass
+@dataclasses.dataclass(eq=False)
+class GibbsState:
+    """One chain's current sample of the CP model (eq. 7.1: y_nti ~ N(sum_j w_nj g_ij z_tj,
+    1/beta_n)) and the fixed data it conditions on. N sequences, T times, D dimensions, K
+    factors, Kx the LDS state (bcd-lds), Gr groups of dimensions observed together."""
+
+    N: int = 0
+    T: int = 0
+    D: int = 0
+    K: int = 0
+    O: Any = None          # [N, T, D] 1 where observed
+    Y: Any = None          # [N, T, D] observed values, 0 where missing
+    nobs_n: Any = None     # [N] observed values per sequence
+    # dimensions observed at the same (n, t) share their Gram terms
+    dim_group: Any = None  # [D] the group of each dimension
+    O_group: Any = None    # [N, T, Gr] the mask of each group
+    group_sum: Any = None  # [Gr, D] sums dimensions into groups
+    O_E: Any = None        # [N.Gr, T] the group masks by (n, g) rows, for the row updates of W
+    O_F: Any = None        # [T.Gr, N] by (t, g) rows, for Z
+    # the loadings (D.1-D.20)
+    W: Any = None          # [N, K] sequence loadings w_n
+    G: Any = None          # [D, K] dimension loadings g_i
+    Z: Any = None          # [T, K] temporal loadings z_t
+    beta: Any = None       # [N] noise precisions (one shared value repeated when noise="shared")
+    # their priors: Normal-Wishart (mu, Lambda) per mode (Appendix C), or spherical lam (PCD)
+    mu_w: Any = None       # [K]
+    Lam_w: Any = None      # [K, K]
+    mu_g: Any = None
+    Lam_g: Any = None
+    mu_z: Any = None
+    Lam_z: Any = None
+    lam_w: float = 1.0
+    lam_g: float = 1.0
+    lam_z: float = 1.0
+    # bcd-lds: z_t ~ N(C x_t, Lam_z^-1), x_t ~ N(A x_(t-1), Lam_x^-1) (eqs. 7.8-7.14, D.21-D.34)
+    Kx: int = 0
+    X: Any = None          # [T, Kx] the states
+    C: Any = None          # [K, Kx] emission
+    A: Any = None          # [Kx, Kx] dynamics
+    mu_x: Any = None       # [Kx] initial state mean
+    Lam_x: Any = None      # [Kx, Kx] state noise precision
 
 
 class CPGibbs(Method):
@@ -132,7 +174,7 @@ class CPGibbs(Method):
     def _init(self, Y, rng):
         N, T, D = Y.shape
         K = self.n_factors
-        s = _State()
+        s = GibbsState()
         s.N, s.T, s.D, s.K = N, T, D, K
         s.O = (~np.isnan(Y)).astype(float)
         s.Y = np.where(np.isnan(Y), 0.0, Y)
