@@ -311,7 +311,8 @@ def mask(files, out_dir, ratio, algorithm, lam, unit, segment_seconds, units_fra
 def repair(files, out_dir, method, params, segment_seconds, overlap, length, fps, frame, cycles, seed, jobs,
            scheduler, common_markers, per_file, skip_existing, max_sd, no_plots, validate, max_gap, ends, rate, units):
     """Fill every gap and write DIR/<stem>.<suffix> plus report.json and report.md."""
-    from .repair import DEFAULT_METHOD, REPAIR_PROCESSING, RepairOptions, estimate_text, run
+    from .repair import DEFAULT_METHOD, REPAIR_PROCESSING, RepairOptions, run
+    from .report import estimate_text
     if jobs < 1:
         raise UsageError("--jobs must be at least 1")
     import dataclasses

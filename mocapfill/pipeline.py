@@ -99,8 +99,7 @@ def match_markers(recordings: list[Recording], common: bool = False) -> list[Rec
 def unobserved_markers(recording: Recording, values: np.ndarray | None = None) -> list[str]:
     values = recording.values if values is None else values
     groups = recording.unit_groups("marker")
-    names = (recording.names if recording.kind == "markers"
-             else list(dict.fromkeys(recording.joint_of_channel or recording.labels)))
+    names = recording.unit_names
     return [names[i] for i, cols in enumerate(groups) if np.isnan(values[:, cols]).all()]
 
 

@@ -41,6 +41,7 @@ class Recording:
     events: list[tuple[str, str, int]] | None = None  # C3D events: (label, context, frame index)
     marker_columns: dict[str, tuple[int, int, int]] | None = None  # kind channels: marker -> its X, Y, Z columns
     marker_units: str = ""  # the units of those marker columns
+    subset_of: "Recording | None" = None  # repair: the whole file this marker subset was cut from (repair._whole)
 
     def __post_init__(self):
         self.values = np.asarray(self.values, dtype=np.float64)
@@ -66,6 +67,11 @@ class Recording:
     def names(self) -> list[str]:
         """Labels without subject prefix (used to match markers across files)."""
         return [strip_label(label) for label in self.labels]
+
+    @property
+    def unit_names(self) -> list[str]:
+        """A name per unit_groups("marker") group: the marker names, or each BVH joint (or channel) once."""
+        return self.names if self.kind == "markers" else list(dict.fromkeys(self.joint_of_channel or self.labels))
 
     @property
     def channel_labels(self) -> list[str]:

@@ -12,9 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__, cycles, formats, methods, parallel, pipeline, scoring
+from . import report as report_module
 from .errors import InternalError, MocapfillError, UsageError
-from .outputs import (first_blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_png,
-                      write_text)
+from .outputs import (first_blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_text)
 from .recording import Recording, runs_of_true
 
 log = logging.getLogger(__name__)
@@ -119,7 +119,7 @@ class Scan:
     def of(cls, r: Recording, digest: str = "") -> Scan:
         pipeline.require_unique_names(r)
         key = (r.kind, frozenset(r.names)) if r.kind == "markers" else (r.kind, tuple(r.labels))
-        return cls(key, tuple(_unit_names(r)), tuple(pipeline.unobserved_markers(r)), digest,
+        return cls(key, tuple(r.unit_names), tuple(pipeline.unobserved_markers(r)), digest,
                    bool(np.isnan(r.values).all()))
 
 
@@ -168,7 +168,7 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
         if sd is not None:
             sides["uncertainty.h5"] = lambda path, r=r, sd=sd: _save_uncertainty(r, sd, path)
         if options.plots:
-            sides["png"] = lambda path, r=r, v=values, sd=sd: plot_repair(r, v, sd, path)
+            sides["png"] = lambda path, r=r, v=values, sd=sd: report_module.plot_repair(r, v, sd, path)
         if p not in keep:
             _deliver(r, values, targets[p], sides, result, (stamps or {}).get(p))
         out.append(result)
@@ -432,7 +432,7 @@ def _validation(recording: Recording, filled: np.ndarray, hidden: np.ndarray) ->
     errors = diff[hidden]
     done = errors[~np.isnan(errors)]
     groups = recording.unit_groups("marker")
-    per_marker = {name: r for name, cols in zip(_unit_names(recording), groups)
+    per_marker = {name: r for name, cols in zip(recording.unit_names, groups)
                   if (r := _rms(diff[:, cols][hidden[:, cols]])) is not None}
     lengths = scoring.gap_lengths(hidden | np.isnan(recording.values), groups)
 
@@ -579,7 +579,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         }
         if report["succeeded"]:  # when every file failed nothing at all is written
             write_json(out_dir / "report.json", report)
-            write_text(out_dir / "report.md", render_markdown(report))
+            write_text(out_dir / "report.md", report_module.render_markdown(report))
     return report
 
 
@@ -663,7 +663,7 @@ def marker_set_groups(paths: list[str], scans: dict[str, Scan]) -> list[list[str
 def _restricted(full: Recording, subset: Recording) -> Recording:
     """The fit sees the file's markers in the group's order (with --common-markers, the shared
     ones only); the file is written whole, in its own order (_whole)."""
-    subset.source = {"full": full, "names": subset.names}
+    subset.subset_of = full
     return subset
 
 
@@ -680,16 +680,12 @@ def _check_observed(group, scans, results):
                                 f"{'them' if len(never) > 1 else 'it'} from")
 
 
-def _unit_names(r: Recording) -> list[str]:
-    return r.names if r.kind == "markers" else list(dict.fromkeys(r.joint_of_channel or r.labels))
-
-
 def _whole(recording: Recording, values: np.ndarray) -> tuple[Recording, np.ndarray]:
     """The file whole, in its own marker order, from a fit of `_restricted` markers."""
-    if isinstance(recording.source, dict) and "full" in recording.source:
-        full = recording.source["full"]
+    if recording.subset_of is not None:
+        full = recording.subset_of
         index = {n: i for i, n in enumerate(full.names)}
-        cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in recording.source["names"]])
+        cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in recording.names])
         merged = full.values.copy()
         merged[:, cols] = values
         return full, merged
@@ -704,7 +700,7 @@ def _count(recording: Recording, values: np.ndarray, result: FileResult) -> None
     result.left_missing = int(np.isnan(values).sum())
     result.filled = result.missing_before - result.left_missing
     if result.left_missing:
-        names = _unit_names(recording)
+        names = recording.unit_names
         result.unfilled = {names[i]: int(np.isnan(values[:, cols]).any(axis=1).sum())
                            for i, cols in enumerate(recording.unit_groups("marker"))
                            if np.isnan(values[:, cols]).any()}
@@ -722,138 +718,9 @@ def _write_unchanged(path: str, target: Path, result: FileResult, options: "Repa
         result.error = str(exc)
 
 
-def estimate_text(result: dict) -> str:
-    """The --validate estimate of a file's report entry, as printed ('12.3 mm'), or ''."""
-    check = result.get("validation") or {}
-    if check.get("by_units"):
-        return "; ".join(f"{part['rmse']:.4g} {units}".strip() for units, part in check["by_units"].items()
-                         if part["rmse"] is not None)
-    return f"{check['rmse']:.4g} {check['units']}".strip() if check.get("rmse") is not None else ""
-
-
-def _bin_estimate(validation: dict | None, label: str) -> str:
-    """The --validate RMSE of one gap-length bin as printed ('' when there is none)."""
-    check = validation or {}
-    if check.get("by_units"):
-        return "; ".join(f"{part['bins'][label]:.4g} {units}".strip() for units, part in check["by_units"].items()
-                         if part["bins"].get(label) is not None)
-    value = check.get("bins", {}).get(label)
-    return "" if value is None else f"{value:.4g}"
-
-
 def _save_uncertainty(recording: Recording, sd: np.ndarray, path: Path) -> None:
     """The posterior sd of every filled value in data units (0 where observed, NaN where left
     missing), as a mocapfill HDF5 recording with the input's labels and rate."""
     from .formats import hdf5
     formats.write_bytes(path, hdf5.to_bytes(sd, recording.labels, recording.rate, recording.units, recording.kind,
                                             source=recording.path, joint_of_channel=recording.joint_of_channel))
-
-
-def plot_gaps(recording: Recording, markers: int = 3) -> list[tuple[int, tuple[int, int]]]:
-    """The gaps a repair plot shows: per unit (marker or BVH joint), its longest gap with data on
-    both sides, for the `markers` units whose such gap is longest. A trailing gap (a marker lost
-    until the end: an extrapolation, not a typical fill) is shown only when a file has no other."""
-    missing = np.isnan(recording.original if recording.original is not None else recording.values)
-    interior, edge = [], []
-    for g, cols in enumerate(recording.unit_groups("marker")):
-        runs = runs_of_true(missing[:, cols].any(axis=1))
-        inside = [(a, b) for a, b in runs if a > 0 and b < recording.frames]
-        if inside:
-            interior.append((g, max(inside, key=lambda run: run[1] - run[0])))
-        elif runs:
-            edge.append((g, max(runs, key=lambda run: run[1] - run[0])))
-    pick = interior or edge
-    return sorted(pick, key=lambda item: item[1][0] - item[1][1])[:markers]
-
-
-def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None, path: Path, markers: int = 3) -> None:
-    """Up to three filled gaps (plot_gaps), each around its gap: every coordinate as its change
-    from the frame before the gap, so that a few-mm band stays visible on a 2-m trial; observed
-    in colour (X, Y, Z), filled in black, +-2 sd in grey where the method gives one."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    missing = np.isnan(recording.original if recording.original is not None else recording.values)
-    groups = recording.unit_groups("marker")
-    names = _unit_names(recording)
-    units_of = {}
-    for units, cols in recording.quantities():
-        units_of.update({int(c): "BVH units" if units == "bvh" else units for c in cols})
-    shown = plot_gaps(recording, markers) or [(0, (0, recording.frames))]
-    rate = recording.rate or 1.0
-    fig, axes = plt.subplots(len(shown), 1, figsize=(8, 2.6 * len(shown)), dpi=100, squeeze=False)
-    for ax, (g, (a, b)) in zip(axes[:, 0], shown):
-        pad = max(b - a, int(round(0.5 * rate)))
-        lo, hi = max(0, a - pad), min(recording.frames, b + pad)
-        t = np.arange(lo, hi) / rate
-        colours = ("tab:blue", "tab:orange", "tab:green")
-        axis_names = ("X", "Y", "Z") if recording.kind == "markers" or recording.marker_columns else None
-        for k, (c, colour) in enumerate(zip(groups[g], colours * (len(groups[g]) // 3 + 1))):
-            column = values[lo:hi, c]
-            base = values[a - 1, c] if a > 0 else values[b, c] if b < recording.frames else 0.0
-            gap = missing[lo:hi, c]
-            label = axis_names[k] if axis_names and len(groups[g]) == 3 else recording.labels[c]
-            ax.plot(t, np.where(gap, np.nan, column - base), color=colour, lw=1.2, label=label)
-            joined = gap.copy()  # the fill drawn from the observed frame on each side: a seam shows as a step
-            joined[1:] |= gap[:-1]
-            joined[:-1] |= gap[1:]
-            ax.plot(t, np.where(joined, column - base, np.nan), color="black", lw=1.0)
-            if sd is not None:
-                band = np.where(gap, sd[lo:hi, c], np.nan)
-                ax.fill_between(t, column - base - 2 * band, column - base + 2 * band, color="grey", alpha=0.35, lw=0)
-        filled = int(missing[:, groups[g]].any(axis=1).sum())
-        ax.set_title(f"{names[g]}: a gap of {b - a} frames at {a / rate:.2f} s ({filled} frames filled in the file)",
-                     fontsize="small", loc="left")
-        ax.set_ylabel(f"change ({units_of.get(int(groups[g][0]), recording.units) or 'value'})", fontsize="small")
-        ax.legend(fontsize="x-small", loc="upper right", ncol=len(groups[g]) if len(groups[g]) <= 6 else 6)
-        ax.set_xlabel("time (s)" if recording.rate else "frame", fontsize="small")
-    fig.suptitle(f"{Path(recording.path).name}: observed (colour), filled (black)"
-                 + (", +-2 sd (grey)" if sd is not None else "") + "; each coordinate from its value before the gap",
-                 fontsize="small")
-    fig.tight_layout()
-    try:
-        write_png(fig, path)
-    finally:
-        plt.close(fig)
-
-
-def render_markdown(report: dict) -> str:
-    lines = ["# mocapfill repair report", "",
-             f"Method `{report['method']}`, seed {report['seed']}, {report['succeeded']} repaired, "
-             f"{report['failed']} failed, {report['seconds']} s.", "",
-             "| input | output | frames | missing before | filled | left missing | estimated RMSE | status |",
-             "|---|---|---:|---:|---:|---:|---:|---|"]
-    for f in report["files"]:
-        status = "ok" if f["status"] == "ok" else f"failed: {f['error']}"
-        if f.get("note"):
-            status += f" ({f['note']})"
-        if f.get("unfilled"):
-            status += "; unfilled frames: " + ", ".join(f"{k} {v}" for k, v in f["unfilled"].items())
-        out = Path(f["output"]).name if f["output"] else ""
-        estimate = estimate_text(f)
-        lines.append(f"| {f['input']} | {out} | {f['frames']} | {f['missing_before']} | {f['filled']} | "
-                     f"{f['left_missing']} | {estimate} | {status} |")
-    binned = [f for f in report["files"] if f.get("bins") and any(b["missing"] for b in f["bins"].values())]
-    if binned:
-        lines += ["", "## Gaps by length", "",
-                  "| input | gap length (frames) | gaps | values missing | filled | mean sd | validation RMSE |",
-                  "|---|---|---:|---:|---:|---:|---:|"]
-        for f in binned:
-            for label, b in f["bins"].items():
-                check = _bin_estimate(f.get("validation"), label)
-                if b["missing"] or check:
-                    sd = "" if b["mean_sd"] is None else f"{b['mean_sd']:.4g}"
-                    if b.get("mean_sd_by_units"):
-                        sd = "; ".join(f"{v:.4g} {u}" for u, v in b["mean_sd_by_units"].items() if v is not None)
-                    lines.append(f"| {Path(f['input']).name} | {label} | {b['gaps']} | {b['missing']} | {b['filled']} | "
-                                 f"{sd} | {check} |")
-    if any(f.get("validation") for f in report["files"]):
-        lines += ["", "Estimated RMSE: the error of the fills of about 3 % of the observed values, hidden from the "
-                  "fit in gap-shaped segments (`--validate`); per marker in report.json."]
-    plots = [f for f in report["files"] if f.get("plot")]
-    if plots:
-        lines += ["", "## The most-repaired markers of each file", ""]
-        for f in plots:
-            lines += [f"### {Path(f['input']).name}", "", f"![{Path(f['plot']).name}]({Path(f['plot']).name})", ""]
-    return "\n".join(lines) + "\n"

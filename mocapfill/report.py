@@ -10,6 +10,7 @@ from scipy import stats
 
 from . import methods
 from .outputs import write_json, write_png, write_text
+from .recording import Recording, runs_of_true
 
 ALPHA = 0.05
 KNN = 3  # the k of the downstream k-NN check (Appendix A.2.1)
@@ -345,3 +346,134 @@ def write_result(out_dir, title: str, script: str, argv: list[str], made_by: lis
     command = f"python benchmarks/{script} " + " ".join(argv)
     write_text(out / "summary.md", "\n".join([f"# {title}", "", "```", command.strip(), "```", "", *made_by, "",
                                               *body, ""]))
+
+
+# ---- the repair report: report.md, the estimate as printed, the per-file plot
+
+def estimate_text(result: dict) -> str:
+    """The --validate estimate of a file's report entry, as printed ('12.3 mm'), or ''."""
+    check = result.get("validation") or {}
+    if check.get("by_units"):
+        return "; ".join(f"{part['rmse']:.4g} {units}".strip() for units, part in check["by_units"].items()
+                         if part["rmse"] is not None)
+    return f"{check['rmse']:.4g} {check['units']}".strip() if check.get("rmse") is not None else ""
+
+
+def bin_estimate(validation: dict | None, label: str) -> str:
+    """The --validate RMSE of one gap-length bin as printed ('' when there is none)."""
+    check = validation or {}
+    if check.get("by_units"):
+        return "; ".join(f"{part['bins'][label]:.4g} {units}".strip() for units, part in check["by_units"].items()
+                         if part["bins"].get(label) is not None)
+    value = check.get("bins", {}).get(label)
+    return "" if value is None else f"{value:.4g}"
+
+
+def plot_gaps(recording: Recording, markers: int = 3) -> list[tuple[int, tuple[int, int]]]:
+    """The gaps a repair plot shows: per unit (marker or BVH joint), its longest gap with data on
+    both sides, for the `markers` units whose such gap is longest. A trailing gap (a marker lost
+    until the end: an extrapolation, not a typical fill) is shown only when a file has no other."""
+    missing = np.isnan(recording.original if recording.original is not None else recording.values)
+    interior, edge = [], []
+    for g, cols in enumerate(recording.unit_groups("marker")):
+        runs = runs_of_true(missing[:, cols].any(axis=1))
+        inside = [(a, b) for a, b in runs if a > 0 and b < recording.frames]
+        if inside:
+            interior.append((g, max(inside, key=lambda run: run[1] - run[0])))
+        elif runs:
+            edge.append((g, max(runs, key=lambda run: run[1] - run[0])))
+    pick = interior or edge
+    return sorted(pick, key=lambda item: item[1][0] - item[1][1])[:markers]
+
+
+def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None, path: Path, markers: int = 3) -> None:
+    """Up to three filled gaps (plot_gaps), each around its gap: every coordinate as its change
+    from the frame before the gap, so that a few-mm band stays visible on a 2-m trial; observed
+    in colour (X, Y, Z), filled in black, +-2 sd in grey where the method gives one."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    missing = np.isnan(recording.original if recording.original is not None else recording.values)
+    groups = recording.unit_groups("marker")
+    names = recording.unit_names
+    units_of = {}
+    for units, cols in recording.quantities():
+        units_of.update({int(c): "BVH units" if units == "bvh" else units for c in cols})
+    shown = plot_gaps(recording, markers) or [(0, (0, recording.frames))]
+    rate = recording.rate or 1.0
+    fig, axes = plt.subplots(len(shown), 1, figsize=(8, 2.6 * len(shown)), dpi=100, squeeze=False)
+    for ax, (g, (a, b)) in zip(axes[:, 0], shown):
+        pad = max(b - a, int(round(0.5 * rate)))
+        lo, hi = max(0, a - pad), min(recording.frames, b + pad)
+        t = np.arange(lo, hi) / rate
+        colours = ("tab:blue", "tab:orange", "tab:green")
+        axis_names = ("X", "Y", "Z") if recording.kind == "markers" or recording.marker_columns else None
+        for k, (c, colour) in enumerate(zip(groups[g], colours * (len(groups[g]) // 3 + 1))):
+            column = values[lo:hi, c]
+            base = values[a - 1, c] if a > 0 else values[b, c] if b < recording.frames else 0.0
+            gap = missing[lo:hi, c]
+            label = axis_names[k] if axis_names and len(groups[g]) == 3 else recording.labels[c]
+            ax.plot(t, np.where(gap, np.nan, column - base), color=colour, lw=1.2, label=label)
+            joined = gap.copy()  # the fill drawn from the observed frame on each side: a seam shows as a step
+            joined[1:] |= gap[:-1]
+            joined[:-1] |= gap[1:]
+            ax.plot(t, np.where(joined, column - base, np.nan), color="black", lw=1.0)
+            if sd is not None:
+                band = np.where(gap, sd[lo:hi, c], np.nan)
+                ax.fill_between(t, column - base - 2 * band, column - base + 2 * band, color="grey", alpha=0.35, lw=0)
+        filled = int(missing[:, groups[g]].any(axis=1).sum())
+        ax.set_title(f"{names[g]}: a gap of {b - a} frames at {a / rate:.2f} s ({filled} frames filled in the file)",
+                     fontsize="small", loc="left")
+        ax.set_ylabel(f"change ({units_of.get(int(groups[g][0]), recording.units) or 'value'})", fontsize="small")
+        ax.legend(fontsize="x-small", loc="upper right", ncol=len(groups[g]) if len(groups[g]) <= 6 else 6)
+        ax.set_xlabel("time (s)" if recording.rate else "frame", fontsize="small")
+    fig.suptitle(f"{Path(recording.path).name}: observed (colour), filled (black)"
+                 + (", +-2 sd (grey)" if sd is not None else "") + "; each coordinate from its value before the gap",
+                 fontsize="small")
+    fig.tight_layout()
+    try:
+        write_png(fig, path)
+    finally:
+        plt.close(fig)
+
+
+def render_markdown(report: dict) -> str:
+    lines = ["# mocapfill repair report", "",
+             f"Method `{report['method']}`, seed {report['seed']}, {report['succeeded']} repaired, "
+             f"{report['failed']} failed, {report['seconds']} s.", "",
+             "| input | output | frames | missing before | filled | left missing | estimated RMSE | status |",
+             "|---|---|---:|---:|---:|---:|---:|---|"]
+    for f in report["files"]:
+        status = "ok" if f["status"] == "ok" else f"failed: {f['error']}"
+        if f.get("note"):
+            status += f" ({f['note']})"
+        if f.get("unfilled"):
+            status += "; unfilled frames: " + ", ".join(f"{k} {v}" for k, v in f["unfilled"].items())
+        out = Path(f["output"]).name if f["output"] else ""
+        estimate = estimate_text(f)
+        lines.append(f"| {f['input']} | {out} | {f['frames']} | {f['missing_before']} | {f['filled']} | "
+                     f"{f['left_missing']} | {estimate} | {status} |")
+    binned = [f for f in report["files"] if f.get("bins") and any(b["missing"] for b in f["bins"].values())]
+    if binned:
+        lines += ["", "## Gaps by length", "",
+                  "| input | gap length (frames) | gaps | values missing | filled | mean sd | validation RMSE |",
+                  "|---|---|---:|---:|---:|---:|---:|"]
+        for f in binned:
+            for label, b in f["bins"].items():
+                check = bin_estimate(f.get("validation"), label)
+                if b["missing"] or check:
+                    sd = "" if b["mean_sd"] is None else f"{b['mean_sd']:.4g}"
+                    if b.get("mean_sd_by_units"):
+                        sd = "; ".join(f"{v:.4g} {u}" for u, v in b["mean_sd_by_units"].items() if v is not None)
+                    lines.append(f"| {Path(f['input']).name} | {label} | {b['gaps']} | {b['missing']} | {b['filled']} | "
+                                 f"{sd} | {check} |")
+    if any(f.get("validation") for f in report["files"]):
+        lines += ["", "Estimated RMSE: the error of the fills of about 3 % of the observed values, hidden from the "
+                  "fit in gap-shaped segments (`--validate`); per marker in report.json."]
+    plots = [f for f in report["files"] if f.get("plot")]
+    if plots:
+        lines += ["", "## The most-repaired markers of each file", ""]
+        for f in plots:
+            lines += [f"### {Path(f['input']).name}", "", f"![{Path(f['plot']).name}]({Path(f['plot']).name})", ""]
+    return "\n".join(lines) + "\n"

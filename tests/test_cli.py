@@ -236,7 +236,7 @@ def test_repair_plot_shows_interior_gaps_before_trailing_ones():
     marker lost until the end (03_rolling's 11-s extrapolations); a trailing gap only when there
     is nothing else."""
     from mocapfill.recording import Recording
-    from mocapfill.repair import plot_gaps
+    from mocapfill.report import plot_gaps
     values = np.zeros((100, 12))
     values[60:, 0:3] = np.nan    # marker a: lost until the end (40 frames)
     values[10:30, 3:6] = np.nan  # marker b: an interior gap of 20 frames
