@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import cycles, formats, methods, parallel, pipeline
+from . import cycles, formats, methods, parallel, pipeline, progress
 from .damage import MaskOptions, damage
 from .errors import InputError, InternalError, MocapfillError, UsageError
 from .outputs import output_folder, remove_stale_parts, write_json, write_text
@@ -170,7 +170,8 @@ def knn_error(queries: np.ndarray, reference: np.ndarray, labels: list[str], k: 
 
 
 def _task(recordings, method_name, params, ratio, seed, repetition, options, cell_path):
-    row = run_cell(recordings, method_name, params, ratio, seed, options)
+    with progress.stage(f"{method_name} at ratio {ratio:g}, repetition {repetition + 1}"):
+        row = run_cell(recordings, method_name, params, ratio, seed, options)
     row["repetition"] = repetition
     write_json(cell_path, row)  # stored the moment it is done (in the worker, so a killed parent loses nothing)
     return row

@@ -47,21 +47,49 @@ def expand_paths(files: tuple[str, ...]) -> list[str]:
 
 
 class Progress:
-    """A one-line progress bar with time left, on a terminal only (silent in pipes)."""
+    """A one-line progress bar with time left, on a terminal only (silent in pipes). Once a run
+    has taken PROGRESS_AFTER seconds the line also tells the step within the current file or
+    cell (progress.py: a fit's iterations, local's gaps), at most every REDRAW seconds."""
+
+    PROGRESS_AFTER = float(os.environ.get("MOCAPFILL_PROGRESS_AFTER", "2"))  # s; the tests set 0
+    REDRAW = float(os.environ.get("MOCAPFILL_PROGRESS_REDRAW", "0.2"))
 
     def __init__(self, what: str):
         self.what, self.start = what, time.time()
         self.enabled = sys.stderr.isatty() and not QUIET["on"]
+        self.done, self.total, self.drawn = 0, 0, 0.0
+        if self.enabled:
+            from . import progress
+            progress.listen(self.step)
 
     def __call__(self, done: int, total: int):
         if not self.enabled:
             return
+        self.done, self.total = done, total
         elapsed = time.time() - self.start
         left = elapsed / done * (total - done) if done else 0.0
+        self._draw(f"{done}/{total}  {elapsed:5.0f}s elapsed, {left:5.0f}s left", done / max(total, 1))
+        if done == total:
+            click.echo("", err=True)
+            from . import progress
+            progress.listen(None)
+
+    def step(self, text: str, done: int, total: int | None):
+        now = time.time()
+        if now - self.start < self.PROGRESS_AFTER or now - self.drawn < self.REDRAW:
+            return
+        of = f"/{total}" if total else ""
+        self._draw(f"{self.done}/{self.total or '?'}  {now - self.start:5.0f}s elapsed; {text} {done}{of}",
+                   self.done / max(self.total, 1))
+
+    def _draw(self, text: str, fraction: float):
+        import shutil
+        self.drawn = time.time()
         width = 30
-        bar = "#" * int(width * done / max(total, 1))
-        click.echo(f"\r{self.what} [{bar:<{width}}] {done}/{total}  {elapsed:5.0f}s elapsed, {left:5.0f}s left",
-                   err=True, nl=done == total)
+        bar = "#" * int(width * fraction)
+        line = f"{self.what} [{bar:<{width}}] {text}"
+        columns = shutil.get_terminal_size((100, 20)).columns
+        click.echo(f"\r{line[:columns - 1]}\x1b[K", err=True, nl=False)
 
 
 def parse_params(pairs: tuple[str, ...]) -> list[tuple[str, str]]:

@@ -85,6 +85,8 @@ def map_tasks(func, tasks: list[tuple], jobs: int = 1, progress=None, on_result=
 
     if total == 0:
         return results
+    if progress:
+        progress(0, total)  # the bar from the start (a single long file would show nothing until it ends)
     shared = () if shared is _ABSENT else (shared,)
     if scheduler:
         return _on_dask(func, tasks, shared, scheduler, results, finished)

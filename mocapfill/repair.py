@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__, cycles, formats, methods, parallel, pipeline, scoring
+from . import __version__, cycles, formats, methods, parallel, pipeline, progress, scoring
 from . import report as report_module
 from .errors import InternalError, MocapfillError, UsageError
 from .outputs import (first_blocked, output_folder, output_names, side_path, unique_inputs, write_json, write_text)
@@ -138,7 +138,9 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
         # still written whole, in its own order
         recordings = [sub if sub is full else _restricted(full, sub) for full, sub in zip(recordings, matched)]
     cycle_spans = [spans[p] for p in paths] if spans is not None else None
-    filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans)
+    name = Path(paths[0]).name + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
+    with progress.stage(name):
+        filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans)
     out = []
     for k, (p, r, values) in enumerate(zip(paths, recordings, filled_values)):
         result = dataclasses.replace(results[k], validation=checks[k])
@@ -312,11 +314,13 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
         return pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
                                  meet_data=not method.single_trial)
 
-    filled = fill([r.values for r in recordings])
+    with progress.stage("fill"):
+        filled = fill([r.values for r in recordings])
     checks = [None] * len(recordings)
     if options.validate:
         hidden = [validation_mask(r, np.random.default_rng([seed, 7, k])) for k, r in enumerate(recordings)]
-        check = fill([np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)])
+        with progress.stage("validation fit"):
+            check = fill([np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)])
         checks = [_validation(r, f, h) for r, f, h in zip(recordings, check.values, hidden)]
     return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
 

@@ -375,6 +375,35 @@ def test_a_joint_methods_fill_meets_the_data_at_both_ends_of_each_gap(tmp_path):
     assert np.abs(raw[70] - truth[69]).max() > np.abs(out[70] - truth[69]).max()  # the bridge did it
 
 
+def test_progress_within_a_file_on_a_terminal_and_not_in_a_pipe(tmp_path):
+    """On a terminal the bar tells the step within the file (the fit, then the validation fit,
+    local's gaps counted); in a pipe nothing is drawn. (The 2-s delay and the redraw interval are
+    set to 0 here.)"""
+    import os
+    import pty
+    import subprocess
+    import sys
+    env = dict(os.environ, MOCAPFILL_PROGRESS_AFTER="0", MOCAPFILL_PROGRESS_REDRAW="0", COLUMNS="200")
+    args = [sys.executable, "-m", "mocapfill.cli", "repair", str(fixture("rolling_200.c3d")), "--no-plots"]
+    master, slave = pty.openpty()
+    run = subprocess.Popen(args + ["-o", str(tmp_path / "tty")], stdin=slave, stdout=slave, stderr=slave, env=env)
+    os.close(slave)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(master, 1 << 16)
+        except OSError:  # the child closed the terminal
+            break
+        if not chunk:
+            break
+        seen += chunk
+    assert run.wait(timeout=120) == 0
+    text = seen.decode(errors="replace")
+    assert "rolling_200.c3d: fill: local gap 1/" in text and "rolling_200.c3d: validation fit: local gap" in text
+    piped = subprocess.run(args + ["-o", str(tmp_path / "pipe")], capture_output=True, text=True, env=env)
+    assert piped.returncode == 0 and piped.stderr == "" and "\r" not in piped.stdout
+
+
 def test_terminal_manners(tmp_path):
     """-v and -q after the subcommand, `-` fed a recording instead of paths, a reader that stops
     early (| head), methods --json, and one processing option given alone."""

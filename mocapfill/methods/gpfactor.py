@@ -35,6 +35,7 @@ from scipy.special import digamma, gammaln
 
 from ..errors import MethodError
 from ..gp import kernels, latent, psi
+from .. import progress
 from . import Completion, Method, positive, spd
 from .packed import (
     diagonal_positions,
@@ -627,6 +628,7 @@ class GPFactorModel(Method):
         trace = []
         converged = False
         for it in range(1, self.max_iter + 1):
+            progress.step(f"{self.name} iteration", it, self.max_iter)
             for step in (self._update_w, self._update_f, self._update_u, self._update_precisions):
                 step(s)
                 if monitor:

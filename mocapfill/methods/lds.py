@@ -35,7 +35,7 @@ import dataclasses
 
 import numpy as np
 
-from .. import bodyframe
+from .. import bodyframe, progress
 from . import Completion, Method, gaussian_chain
 
 LOG_2PI = np.log(2.0 * np.pi)
@@ -161,7 +161,8 @@ def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_i
     params = initial(Y, seen, state_dim, floor)
     post = e_step(params, Y, seen)
     trace = [post.loglik]
-    for _ in range(max_iter):
+    for it in range(max_iter):
+        progress.step("lds EM iteration", it + 1, max_iter)
         params = m_step(Y, seen, post, floor)
         post = e_step(params, Y, seen)
         trace.append(post.loglik)

@@ -41,6 +41,7 @@ import warnings
 
 import numpy as np
 
+from .. import progress
 from . import Completion, Method, blackouts, factor_frames, positive
 from ..recording import largest_steps, runs_of_true
 from .practitioners import Spline, pmm_predictions
@@ -662,7 +663,8 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
     pca_check = _pca_predictions(X, ~seen, folds=_folds(F)) if pca else None
     outgrown = set()  # gaps longer than the frames their marker is seen in within reach
     found = []  # per gap: (marker, start, stop, {predictor: (fill, pretend-gap MSE or None, wander MSE or None)})
-    for i, s, e in gaps:
+    for count, (i, s, e) in enumerate(gaps, 1):
+        progress.step("local gap", count, len(gaps))
         reach = int(reach_factor * (e - s)) + 2
         options = {}
         rigid = _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power)

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import progress
 from . import Completion, Method, positive
 
 
@@ -75,7 +76,8 @@ class SVT(Method):
         X = np.zeros_like(PM)
         trace = []
         converged = False
-        for _ in range(self.max_iter):
+        for it in range(self.max_iter):
+            progress.step("svt iteration", it + 1, self.max_iter)
             X, kept = shrink(Z, tau, self.rank)
             residual = np.where(omega, PM - X, 0.0)
             rel = np.linalg.norm(residual) / max(norm_pm, 1e-300)
@@ -120,6 +122,7 @@ class FPC(Method):
         while iterations < self.max_iter:
             settled = False
             for _ in range(self.max_iter - iterations):
+                progress.step("fpc iteration", iterations + 1, self.max_iter)
                 gradient = np.where(omega, X - PM, 0.0)
                 X_new, kept = shrink(X - self.step * gradient, self.step * mu, self.rank)
                 iterations += 1

@@ -13,6 +13,7 @@ import numpy as np
 import scipy.interpolate
 import scipy.linalg
 
+from .. import progress
 from ..errors import MethodError
 from . import Completion, FitContext, Method, positive
 
@@ -265,6 +266,8 @@ def kalman_smooth(Z: np.ndarray, mean: np.ndarray, V: np.ndarray, Q: np.ndarray,
     P_p = np.zeros((T, d, d))
     x, P = np.zeros(d), initial_variance * np.eye(d)  # the published vague start: 1e12
     for t in range(T):
+        if t % 256 == 0:
+            progress.step("kalman filter frame", t, T)
         P_pred = P + Q if t else P
         P_p[t] = P_pred
         info = np.linalg.inv(P_pred) + G[t]  # information-form update: no D x D inverse per frame

@@ -43,6 +43,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import progress
 from ..errors import MethodError
 from . import Completion, Method, gaussian_chain, positive
 from .packed import packed_outer, unpack
@@ -348,6 +349,8 @@ class CPGibbs(Method):
         noise_var = np.zeros(s.N)
         first_kept = self.n_samples - self.n_average
         for it in range(self.n_samples):
+            if it % 10 == 0:
+                progress.step(f"{self.name} sample", it, self.n_samples)
             fit, sse = self._sweep(s, rng)
             trace.append(self._log_likelihood(s, sse))
             if monitor:
