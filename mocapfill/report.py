@@ -370,24 +370,32 @@ def bin_estimate(validation: dict | None, label: str) -> str:
 
 
 def plot_gaps(recording: Recording, markers: int = 3) -> list[tuple[int, tuple[int, int]]]:
-    """The gaps a repair plot shows: per unit (marker or BVH joint), its longest gap with data on
-    both sides, for the `markers` units whose such gap is longest. A trailing gap (a marker lost
-    until the end: an extrapolation, not a typical fill) is shown only when a file has no other."""
+    """The gaps a repair plot shows, one per unit (marker or BVH joint): among the gaps with data
+    on both sides, the one of the file's median length, then its 90th percentile, then its
+    longest (the file's typical gaps, and its hardest), each from a unit not shown yet. A gap
+    reaching the trial's start or end (an extrapolation, not a typical fill) is shown only when a
+    file has no other."""
     missing = np.isnan(recording.original if recording.original is not None else recording.values)
     interior, edge = [], []
     for g, cols in enumerate(recording.unit_groups("marker")):
-        runs = runs_of_true(missing[:, cols].any(axis=1))
-        inside = [(a, b) for a, b in runs if a > 0 and b < recording.frames]
-        if inside:
-            interior.append((g, max(inside, key=lambda run: run[1] - run[0])))
-        elif runs:
-            edge.append((g, max(runs, key=lambda run: run[1] - run[0])))
-    pick = interior or edge
-    return sorted(pick, key=lambda item: item[1][0] - item[1][1])[:markers]
+        for a, b in runs_of_true(missing[:, cols].any(axis=1)):
+            (interior if a > 0 and b < recording.frames else edge).append((g, (a, b)))
+    pool = sorted(interior or edge, key=lambda item: item[1][1] - item[1][0])
+    if not pool:
+        return []
+    lengths = [b - a for _, (a, b) in pool]
+    chosen: list[tuple[int, tuple[int, int]]] = []
+    for q in [0.5, 0.9, 1.0][:markers] + [1.0] * max(0, markers - 3):
+        target = lengths[int(np.floor(q * (len(pool) - 1)))]
+        free = [item for item in pool if item[0] not in {g for g, _ in chosen}]
+        if not free:
+            break
+        chosen.append(min(free, key=lambda item: (abs((item[1][1] - item[1][0]) - target), -item[1][0])))
+    return chosen
 
 
 def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None, path: Path, markers: int = 3) -> None:
-    """Up to three filled gaps (plot_gaps), each around its gap: every coordinate as its change
+    """Up to three filled gaps (plot_gaps), each around its gap (shaded): every coordinate as its change
     from the frame before the gap, so that a few-mm band stays visible on a 2-m trial; observed
     in colour (X, Y, Z), filled in black, +-2 sd in grey where the method gives one."""
     import matplotlib
@@ -407,6 +415,7 @@ def plot_repair(recording: Recording, values: np.ndarray, sd: np.ndarray | None,
         pad = max(b - a, int(round(0.5 * rate)))
         lo, hi = max(0, a - pad), min(recording.frames, b + pad)
         t = np.arange(lo, hi) / rate
+        ax.axvspan(a / rate, (b - 1) / rate, color="0.92", lw=0)  # the gap shown
         colours = ("tab:blue", "tab:orange", "tab:green")
         axis_names = ("X", "Y", "Z") if recording.kind == "markers" or recording.marker_columns else None
         for k, (c, colour) in enumerate(zip(groups[g], colours * (len(groups[g]) // 3 + 1))):

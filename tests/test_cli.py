@@ -232,18 +232,21 @@ def test_repair_per_file_jobs_give_identical_files(tmp_path, copy_fixture):
 
 
 def test_repair_plot_shows_interior_gaps_before_trailing_ones():
-    """The plot's choice: the units whose longest gap with data on both sides is longest, not a
-    marker lost until the end (03_rolling's 11-s extrapolations); a trailing gap only when there
-    is nothing else."""
+    """The plot's choice: gaps with data on both sides, the file's median length first, then its
+    90th percentile and its longest, one per marker; never a marker lost until the end
+    (03_rolling's 11-s extrapolations) unless there is nothing else."""
     from mocapfill.recording import Recording
     from mocapfill.report import plot_gaps
     values = np.zeros((100, 12))
     values[60:, 0:3] = np.nan    # marker a: lost until the end (40 frames)
     values[10:30, 3:6] = np.nan  # marker b: an interior gap of 20 frames
     values[50:55, 6:9] = np.nan  # marker c: 5 frames
+    values[70:78, 6:9] = np.nan  # and 8
     values[0:8, 9:12] = np.nan   # marker d: lost from the start
+    values[40:47, 9:12] = np.nan  # and 7 frames inside
     rec = Recording(values, ["a", "b", "c", "d"], 100.0, "mm", "markers")
-    assert plot_gaps(rec, markers=3) == [(1, (10, 30)), (2, (50, 55))]
+    # interior lengths 5, 7, 8, 20: the median (7, marker d), the 90th percentile (8, c), the longest (20, b)
+    assert plot_gaps(rec, markers=3) == [(3, (40, 47)), (2, (70, 78)), (1, (10, 30))]
     values[:] = 0.0
     values[90:, 0:3] = np.nan
     assert plot_gaps(Recording(values, ["a", "b", "c", "d"], 100.0, "mm", "markers")) == [(0, (90, 100))]
