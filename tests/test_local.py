@@ -198,6 +198,61 @@ def test_black_outs_on_a_real_trial_beat_the_line_with_an_honest_sd():
     assert 0.8 < cover <= 1.0, cover
 
 
+def _oscillating_markers(frames=400, markers=12, seed=0):
+    """Markers driven by two smooth oscillations (the state of a 4-dimensional LDS; non-rigid):
+    [frames, 3M] in mm."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(frames) / 100.0
+    phase = [2 * np.pi * f * t for f in rng.uniform(0.4, 1.1, 2)]
+    states = np.column_stack([np.sin(phase[0]), np.cos(phase[0]), np.sin(phase[1]), np.cos(phase[1])])
+    return 1000 + states @ rng.normal(0, 80, (4, 3 * markers))
+
+
+def test_heavy_damage_brings_in_the_trials_dynamics():
+    """Every marker losing half its frames (no intact marker) is heavy damage: `local` weighs a
+    dynamics predictor with its neighbour-based fills by their pretend-gap scores, gap by gap. An
+    exact predictor (the truth itself) is found out by its cross-fitted scores and takes the
+    fills; a fifth of the markers damaged is not heavy, and the fill is exactly the one without
+    the dynamics. (On the shared trials the LDS's gain is measured in docs/results/heavy-damage.)"""
+    truth = _oscillating_markers()
+    X = truth.copy().reshape(400, 12, 3)
+    for m in range(12):  # 25-frame gaps every 50 frames, staggered: half the markers seen at each frame
+        for start in range(5 + 4 * m, 370, 50):
+            X[start:start + 25, m] = np.nan
+    X = X.reshape(400, 36)
+    assert L.heavily_damaged(X) and not np.isnan(X).all(axis=1).any()
+    hidden = np.isnan(X)
+    exact = L.local_fill(X, weighting="gap", dynamics=(truth, truth)).values
+    without = L.local_fill(X, weighting="gap").values
+    rmse = {name: np.sqrt(np.mean((out - truth)[hidden] ** 2)) for name, out in (("exact", exact), ("without", without))}
+    assert rmse["exact"] < 0.01 * rmse["without"], rmse
+    rmse["auto"] = np.sqrt(np.mean((L.Local().fill_trial(X).values - truth)[hidden] ** 2))  # the trial's own LDS
+    assert rmse["auto"] < 0.6 * rmse["without"], rmse  # 18.4 against 42.7 mm measured
+    light = truth.copy()
+    light[100:140, 0:3] = light[200:230, 6:9] = np.nan
+    assert not L.heavily_damaged(light)
+    np.testing.assert_array_equal(L.Local().fill_trial(light).values, L.Local(dynamics="off").fill_trial(light).values)
+
+
+def test_lds_checks_are_cross_fitted():
+    """lds.fill_trial's checks predict each observed entry from a model fitted without it: their
+    error is far above the posterior mean's at those entries (which saw them), yet they track
+    the data (well below the data's own spread)."""
+    from mocapfill.methods import lds
+    truth = formats.read(fixture("hdm_mm_200.c3d")).values
+    X = truth.copy()
+    rng = np.random.default_rng(2)
+    for m in range(X.shape[1] // 3):
+        a = int(rng.integers(0, 150))
+        X[a:a + 30, 3 * m:3 * m + 3] = np.nan
+    seen = ~np.isnan(X)
+    fit = lds.fill_trial(X, checks=True)
+    in_sample = np.sqrt(np.mean((fit.values - X)[seen] ** 2))
+    crossed = np.sqrt(np.mean((fit.checks - X)[seen] ** 2))
+    spread = np.sqrt(np.mean((X - np.nanmean(X, axis=0))[seen] ** 2))
+    assert 3 * in_sample < crossed < 0.7 * spread, (in_sample, crossed, spread)  # 0.71, 6.4, 10.0 mm measured
+
+
 def test_template_fill_places_a_never_seen_marker_from_other_trials():
     """The same rigid body in two trials: a marker the target never sees is placed exactly."""
     donor = rigid_body_trial(seed=7)

@@ -36,10 +36,12 @@ import dataclasses
 import numpy as np
 
 from .. import bodyframe, progress
+from ..recording import runs_of_true
 from . import Completion, Method, gaussian_chain
 
 LOG_2PI = np.log(2.0 * np.pi)
 NOISE_FLOOR = 1e-6  # r_d >= this times the data's variance (a coordinate explained exactly: r -> 0)
+MAX_CHUNKS = 32     # pieces EM learns from at once (fit_lds): beyond, the batched steps gain little
 
 
 @dataclasses.dataclass
@@ -68,50 +70,68 @@ def _inv(M: np.ndarray) -> np.ndarray:
 
 def e_step(p: LDSParams, Y: np.ndarray, seen: np.ndarray) -> Posterior:
     """The posterior over the states given the observed entries of Y [T, D] (seen: bool)."""
-    T, D = Y.shape
+    post = e_step_batch(p, Y[:, None], seen[:, None])
+    return Posterior(post.mean[:, 0], post.cov[:, 0], post.cross[:, 0], post.loglik)
+
+
+def e_step_batch(p: LDSParams, Y: np.ndarray, seen: np.ndarray) -> Posterior:
+    """e_step for B independent sequences of one model, Y [T, B, D]: every array of the
+    posterior gains the axis B after T, and the log-likelihood is their sum."""
+    T, B, D = Y.shape
     K = p.A.shape[0]
-    w = seen / p.r[None, :]                                   # [T, D] o_t / r
+    w = seen / p.r                                            # [T, B, D] o_t / r
     resid = np.where(seen, Y - p.mu, 0.0)
-    G = (w @ (p.C[:, :, None] * p.C[:, None, :]).reshape(D, K * K)).reshape(T, K, K)  # C^T diag(o/r) C
-    b = (w * resid) @ p.C                                    # [T, K]
+    G = (w.reshape(T * B, D) @ (p.C[:, :, None] * p.C[:, None, :]).reshape(D, K * K)).reshape(T, B, K, K)
+    b = (w * resid) @ p.C                                    # [T, B, K]
     Qi, V0i = _inv(p.Q), _inv(p.V0)
     AtQi = p.A.T @ Qi
-    diag = G + Qi[None]
+    diag = G + Qi
     diag[0] += V0i - Qi
     diag[:-1] += AtQi @ p.A
     rhs = b.copy()
     rhs[0] += V0i @ p.m0
-    mean, cov, cross, logdet = gaussian_chain.smooth(diag[:, None], -AtQi[None], rhs[:, None], full_cross=True)
-    mean, cov, cross = mean[:, 0], cov[:, 0], cross[:, 0]
+    mean, cov, cross, logdet = gaussian_chain.smooth(diag, np.broadcast_to(-AtQi, (B, K, K)), rhs, full_cross=True)
     n_seen = seen.sum()
     quad = float((w * resid ** 2).sum())
-    log_r = float((seen * np.log(p.r)[None, :]).sum())
+    log_r = float((seen * np.log(p.r)).sum())
     _, logdet_V0 = np.linalg.slogdet(p.V0)
     _, logdet_Q = np.linalg.slogdet(p.Q)
-    loglik = (-0.5 * (quad + n_seen * LOG_2PI + log_r) - 0.5 * p.m0 @ V0i @ p.m0 - 0.5 * logdet_V0
-              - 0.5 * (T - 1) * logdet_Q + 0.5 * float((rhs * mean).sum()) - 0.5 * float(logdet[0]))
+    loglik = (-0.5 * (quad + n_seen * LOG_2PI + log_r) - 0.5 * B * (p.m0 @ V0i @ p.m0 + logdet_V0)
+              - 0.5 * B * (T - 1) * logdet_Q + 0.5 * float((rhs * mean).sum()) - 0.5 * float(logdet.sum()))
     return Posterior(mean, cov, cross, float(loglik))
 
 
 def m_step(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float) -> LDSParams:
     """The parameters that maximise the expected complete-data log-likelihood."""
-    T, D = Y.shape
+    batched = Posterior(post.mean[:, None], post.cov[:, None], post.cross[:, None], post.loglik)
+    return m_step_batch(Y[:, None], seen[:, None], batched, floor)
+
+
+def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float) -> LDSParams:
+    """m_step for B sequences of one model (Y [T, B, D], the posterior of e_step_batch): the
+    sums run over every sequence's frames, and m0, V0 are those of the B first states."""
+    T, B, D = Y.shape
     mean, cov = post.mean, post.cov
-    K = mean.shape[1]
-    second = cov + mean[:, :, None] * mean[:, None, :]               # E[x_t x_t^T]
-    lag = post.cross.transpose(0, 2, 1) + mean[1:, :, None] * mean[:-1, None, :]  # E[x_(t+1) x_t^T]
-    m0, V0 = mean[0].copy(), _sym(cov[0]) + 1e-9 * np.eye(K)
-    before = second[:-1].sum(axis=0)
-    A = np.linalg.solve(before.T, lag.sum(axis=0).T).T               # sum E[x_(t+1) x_t^T] (sum E[x_t x_t^T])^-1
-    Q = (second[1:].sum(axis=0) - A @ lag.sum(axis=0).T) / max(T - 1, 1)
+    K = mean.shape[2]
+    second = cov + mean[..., :, None] * mean[..., None, :]              # E[x_t x_t^T] [T, B, K, K]
+    lag = post.cross.swapaxes(-1, -2) + mean[1:, :, :, None] * mean[:-1, :, None, :]  # E[x_(t+1) x_t^T]
+    m0 = mean[0].mean(axis=0)
+    spread = mean[0] - m0
+    V0 = _sym(cov[0].mean(axis=0) + spread.T @ spread / B) + 1e-9 * np.eye(K)
+    before = second[:-1].sum(axis=(0, 1))
+    lag_sum = lag.sum(axis=(0, 1))
+    A = np.linalg.solve(before.T, lag_sum.T).T                       # sum E[x_(t+1) x_t^T] (sum E[x_t x_t^T])^-1
+    Q = (second[1:].sum(axis=(0, 1)) - A @ lag_sum.T) / max(B * (T - 1), 1)
     Q = _sym(Q)
     # each coordinate's [c_d, mu_d] over the frames where it is observed (the state padded with 1)
-    aug = np.empty((T, K + 1, K + 1))
-    aug[:, :K, :K], aug[:, :K, K], aug[:, K, :K], aug[:, K, K] = second, mean, mean, 1.0
-    o = seen.astype(float)
-    S = (o.T @ aug.reshape(T, -1)).reshape(D, K + 1, K + 1)
-    y0 = np.where(seen, Y, 0.0)
-    u = np.concatenate([y0.T @ mean, y0.sum(axis=0)[:, None]], axis=1)   # [D, K+1]
+    n_rows = T * B
+    aug = np.empty((n_rows, K + 1, K + 1))
+    aug[:, :K, :K], aug[:, :K, K] = second.reshape(n_rows, K, K), mean.reshape(n_rows, K)
+    aug[:, K, :K], aug[:, K, K] = mean.reshape(n_rows, K), 1.0
+    o = seen.reshape(n_rows, D).astype(float)
+    S = (o.T @ aug.reshape(n_rows, -1)).reshape(D, K + 1, K + 1)
+    y0 = np.where(seen, Y, 0.0).reshape(n_rows, D)
+    u = np.concatenate([y0.T @ mean.reshape(n_rows, K), y0.sum(axis=0)[:, None]], axis=1)   # [D, K+1]
     coef = np.linalg.solve(S + 1e-12 * np.eye(K + 1)[None], u[..., None])[..., 0]
     n = np.maximum(o.sum(axis=0), 1.0)
     r = ((y0 ** 2).sum(axis=0) - (coef * u).sum(axis=1)) / n
@@ -153,22 +173,41 @@ def bridged(Y: np.ndarray, seen: np.ndarray) -> np.ndarray:
     return out
 
 
+def chunked(Y: np.ndarray, seen: np.ndarray, chunks: int) -> tuple[np.ndarray, np.ndarray]:
+    """Y [T, D] as `chunks` consecutive pieces [T_c, chunks, D] (the last padded with unseen frames)."""
+    T, D = Y.shape
+    length = -(-T // chunks)
+    pad = chunks * length - T
+    Yp = np.concatenate([Y, np.zeros((pad, D))]).reshape(chunks, length, D).swapaxes(0, 1)
+    sp = np.concatenate([seen, np.zeros((pad, D), dtype=bool)]).reshape(chunks, length, D).swapaxes(0, 1)
+    return np.ascontiguousarray(Yp), np.ascontiguousarray(sp)
+
+
 def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_iter: int = 100,
-            tol: float = 1e-6) -> tuple[LDSParams, Posterior, list[float]]:
+            tol: float = 1e-6, chunks: int = 1) -> tuple[LDSParams, Posterior, list[float]]:
     """EM from `initial` until the log-likelihood's relative gain is below `tol`. Returns the
-    parameters, the posterior under them, and the log-likelihood per iteration."""
+    parameters, the posterior of the whole trial under them, and the log-likelihood per iteration.
+
+    With `chunks` > 1 the parameters are learned from the trial cut into that many consecutive
+    pieces, taken as independent sequences of one model (EM for several sequences: the chain
+    is broken at chunks - 1 of its T - 1 links): each pass over the frames is one batched pass
+    over a piece's length, `chunks` times fewer Python-level steps (gaussian_chain.py). The
+    likelihood traced, which EM never lowers, is that model's; the posterior returned is the
+    whole trial's, one chain, under the learned parameters."""
     floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
     params = initial(Y, seen, state_dim, floor)
-    post = e_step(params, Y, seen)
+    chunks = max(1, min(int(chunks), len(Y) // 2))
+    Yc, sc = chunked(Y, seen, chunks)
+    post = e_step_batch(params, Yc, sc)
     trace = [post.loglik]
     for it in range(max_iter):
         progress.step("lds EM iteration", it + 1, max_iter)
-        params = m_step(Y, seen, post, floor)
-        post = e_step(params, Y, seen)
+        params = m_step_batch(Yc, sc, post, floor)
+        post = e_step_batch(params, Yc, sc)
         trace.append(post.loglik)
         if abs(trace[-1] - trace[-2]) <= tol * abs(trace[-2]):
             break
-    return params, post, trace
+    return params, e_step(params, Y, seen), trace
 
 
 def predict(p: LDSParams, post: Posterior) -> tuple[np.ndarray, np.ndarray]:
@@ -178,17 +217,96 @@ def predict(p: LDSParams, post: Posterior) -> tuple[np.ndarray, np.ndarray]:
     return mean, variance
 
 
+@dataclasses.dataclass
+class TrialFit:
+    values: np.ndarray             # [T, D] the posterior mean of every coordinate, data units (NaN: never seen)
+    variance: np.ndarray           # [T, D] its posterior variance
+    params: LDSParams
+    trace: list[float]
+    checks: np.ndarray | None = None  # [T, D] cross-fitted predictions of the observed entries (fill_trial)
+
+
+def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
+               frame: str = "body", chunk_frames: int = 240, checks: bool = False) -> TrialFit:
+    """The LDS of one trial [T, D] (data units, NaN where missing; markers as XYZ columns when
+    `frame` is "body"), fitted by EM on its observed entries. With `checks`, every observed entry
+    is also predicted with it hidden: FOLDS more E steps under the fitted parameters, each hiding
+    one of FOLDS complementary folds (blocks of the trial's typical gap length, typical_gap, shifted from one
+    marker to the next, so that at every frame a quarter of the markers are hidden), each with parameters refitted
+    without it (REFIT_ITER iterations), which is how `local`
+    scores this predictor on its pretend gaps like the PCA's (local.py)."""
+    T, D = data.shape
+    seen = ~np.isnan(data)
+    # the frame is estimated on data of unit size, so that it scales with the data
+    unit = float(np.std(data[seen])) or 1.0
+    body = bodyframe.estimate(data / unit, smooth=1) if frame == "body" and D % 3 == 0 else None
+    X = body.to_body(data / unit) if body is not None else data / unit
+    count = seen.sum(axis=0)
+    centre = np.where(seen, X, 0.0).sum(axis=0) / np.maximum(count, 1)
+    scale = float(np.std(X[seen])) or 1.0
+    Z = np.where(seen, (X - centre) / scale, 0.0)
+    chunks = min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1
+    params, post, lik = fit_lds(Z, seen, state_dim, max_iter, tol, chunks=max(chunks, 1))
+
+    def to_data(z_mean, z_var):
+        z_mean = z_mean.copy()
+        z_mean[:, count == 0] = np.nan  # a coordinate never seen in the trial has nothing to fill from
+        X_fill, X_var = z_mean * scale + centre, z_var * scale ** 2
+        if body is not None:
+            X_fill, X_var = body.to_lab(X_fill), body.variance_to_lab(X_var)
+        return X_fill * unit, X_var * unit ** 2
+
+    values, variance = to_data(*predict(params, post))
+    out = TrialFit(values, variance, params, lik)
+    if checks:
+        out.checks = np.full((T, D), np.nan)
+        group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
+        block = typical_gap(seen)
+        fold = (np.arange(T)[:, None] // block + group[None, :]) % FOLDS
+        K = params.A.shape[0]
+        for k in range(FOLDS):
+            hide = fold == k
+            kept = seen & ~hide
+            # parameters learned without the fold: under the full fit's own parameters the hidden
+            # entries were predicted by a model that had seen them (85_02's 810 frames: a check
+            # RMSE of 9.9 mm against a true 83 in the real gaps)
+            refit, _, _ = fit_lds(np.where(kept, Z, 0.0), kept, K, REFIT_ITER, tol, chunks=max(chunks, 1))
+            guess, _ = to_data(*predict(refit, e_step(refit, np.where(kept, Z, 0.0), kept)))
+            out.checks[hide & seen] = guess[hide & seen]
+    return out
+
+
+FOLDS = 4        # each check hides a quarter of the observed entries, in gap-sized blocks
+REFIT_ITER = 30  # EM iterations of each check's refit (the full fit's: max_iter)
+
+
+def typical_gap(seen: np.ndarray) -> int:
+    """The length of the gap a typical missing value lies in (the length-weighted median over
+    every coordinate's gaps), at least 10 and at most 240 frames: the size of fill_trial's check
+    blocks, so that the checks are as hard as the gaps (30-frame blocks flattered the dynamics on
+    85_02, whose gaps run to a second)."""
+    lengths = [b - a for d in range(seen.shape[1]) for a, b in runs_of_true(~seen[:, d])]
+    if not lengths:
+        return 30
+    lengths = np.sort(lengths)
+    weight = np.cumsum(lengths) / lengths.sum()
+    return int(np.clip(lengths[np.searchsorted(weight, 0.5)], 10, 240))
+
+
 class LDS(Method):
     name = "lds"
     summary = ("Linear dynamical system fitted by EM to the observed entries, gaps and black-outs filled by its "
                "smoother (DynaMMo)")
     reference = "Li, McCann, Pollard & Faloutsos, KDD 2009 (DynaMMo); Ghahramani & Hinton 1996"
-    version = 2  # 2: the body frame estimated on data of unit size (scale-free); coordinates never seen left missing
+    # 2: the body frame estimated on data of unit size (scale-free); coordinates never seen left missing;
+    # 3: EM learns from the trial cut into pieces of chunk_frames (fit_lds), about twice as fast
+    version = 3
     single_trial = True
     independent_sequences = True
     has_variance = True
 
-    def __init__(self, state_dim: int = 0, max_iter: int = 100, tol: float = 1e-6, frame: str = "body"):
+    def __init__(self, state_dim: int = 0, max_iter: int = 100, tol: float = 1e-6, frame: str = "body",
+                 chunk_frames: int = 240):
         if int(state_dim) != state_dim or state_dim < 0:
             raise ValueError("state_dim must be a whole number >= 0 (0: chosen from the trial's variance)")
         if int(max_iter) != max_iter or max_iter < 1:
@@ -197,7 +315,10 @@ class LDS(Method):
             raise ValueError("tol must be > 0")
         if frame not in ("body", "lab"):
             raise ValueError("frame must be body or lab")
+        if int(chunk_frames) != chunk_frames or chunk_frames < 0:
+            raise ValueError("chunk_frames must be a whole number >= 0 (0: EM on the whole trial as one chain)")
         self.state_dim, self.max_iter, self.tol, self.frame = int(state_dim), int(max_iter), float(tol), frame
+        self.chunk_frames = int(chunk_frames)
 
     def _fit(self, Y, rng, context):
         N, T, D = Y.shape
@@ -213,24 +334,12 @@ class LDS(Method):
                 never += D
                 continue
             data = context.to_data(Y[n])
-            # the frame is estimated on data of unit size, so that it scales with the data
-            unit = float(np.std(data[seen])) or 1.0
-            frame = bodyframe.estimate(data / unit, smooth=1) if markers and self.frame == "body" else None
-            X = frame.to_body(data / unit) if frame is not None else data / unit
-            count = seen.sum(axis=0)
-            centre = np.where(seen, X, 0.0).sum(axis=0) / np.maximum(count, 1)
-            scale = float(np.std(X[seen])) or 1.0
-            Z = np.where(seen, (X - centre) / scale, 0.0)
-            params, post, lik = fit_lds(Z, seen, self.state_dim or None, self.max_iter, self.tol)
-            z_mean, z_var = predict(params, post)
-            z_mean[:, count == 0] = np.nan  # a coordinate never seen in the trial has nothing to fill from
-            never += int((count == 0).sum())
-            X_fill = z_mean * scale + centre
-            X_var = z_var * scale ** 2
-            if frame is not None:
-                X_fill, X_var = frame.to_lab(X_fill), frame.variance_to_lab(X_var)
-            mean[n] = context.from_data(X_fill * unit)
-            var[n] = X_var * unit ** 2 / context.units_per_value ** 2
+            fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
+                             self.frame if markers else "lab", self.chunk_frames)
+            never += int((seen.sum(axis=0) == 0).sum())
+            mean[n] = context.from_data(fit.values)
+            var[n] = fit.variance / context.units_per_value ** 2
+            params, lik = fit.params, fit.trace
             trace.append(lik)
             dims.append(params.A.shape[0])
             iterations.append(len(lik) - 1)

@@ -216,7 +216,7 @@ def _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power):
         return None
     in_gap = (frames >= s) & (frames < e)
     bridge = _bridge_fill(local, s - a, e - a)
-    return np.einsum("tij,tj->ti", R[in_gap], bridge) + c[in_gap], local, a
+    return np.einsum("tij,tj->ti", R[in_gap], bridge) + c[in_gap], local, a, chosen
 
 
 # past WHOLE_TRIAL markers a trial is filled one neighbourhood at a time: blocks of at most CORE
@@ -494,12 +494,15 @@ def ease_seams(X: np.ndarray, values: np.ndarray, margin: float = 0.98) -> np.nd
 def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
                template: bool = True, shape: bool = True,
-               across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
+               across: tuple[np.ndarray, np.ndarray] | None = None,
+               dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """Fill the gaps of one trial X [frames, 3M] (data units) from each gap's surroundings.
     `across` (optional) is a pair of [frames, 3M] predictions of every coordinate from other
     repetitions of the movement (methods/repetitions.py; NaN where there is none): the
     predictions, and their cross-fitted versions at the observed frames that score them on the
-    pretend gaps. A third predictor, weighed against the others like them.
+    pretend gaps. A third predictor, weighed against the others like them. `dynamics`, the same
+    pair from the trial's linear dynamical system (lds.fill_trial), is a predictor from the
+    first pass on, alone where no other applies: it needs no neighbour seen through the gap.
 
     Where markers are missing at once (heavy damage), a gap may have no three neighbours
     observed throughout it; later passes let the fills of earlier passes serve as neighbours
@@ -508,11 +511,17 @@ def local_fill(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fac
     X = np.asarray(X, dtype=np.float64)
     args = (neighbours, power, reach_factor, pca, weighting, passes, factors, template, shape)
     if X.shape[1] // 3 > WHOLE_TRIAL:
-        return _by_neighbourhood(X, *args, across=across)
-    return _fill_whole(X, *args, across=across)
+        return _by_neighbourhood(X, *args, across=across, dynamics=dynamics)
+    return _fill_whole(X, *args, across=across, dynamics=dynamics)
 
 
-def _by_neighbourhood(X: np.ndarray, *args, across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
+def _part(pair: tuple[np.ndarray, np.ndarray] | None, index) -> tuple[np.ndarray, np.ndarray] | None:
+    """An external predictor pair (across, dynamics) restricted to rows or columns."""
+    return None if pair is None else tuple(a[index] for a in pair)
+
+
+def _by_neighbourhood(X: np.ndarray, *args, across: tuple[np.ndarray, np.ndarray] | None = None,
+                      dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """local_fill of a trial with many markers, neighbourhood by neighbourhood (see WHOLE_TRIAL)."""
     from scipy.spatial import cKDTree
     F, C = X.shape
@@ -536,7 +545,8 @@ def _by_neighbourhood(X: np.ndarray, *args, across: tuple[np.ndarray, np.ndarray
             members = list(core) + [m for m in dict.fromkeys(placed[np.r_[np.ravel(near), np.ravel(halo)]].tolist())
                                     if m not in own_markers]
             cols = np.concatenate([np.arange(3 * m, 3 * m + 3) for m in members])
-            part = _fill_whole(X[:, cols], *args, across=None if across is None else tuple(a[:, cols] for a in across))
+            part = _fill_whole(X[:, cols], *args, across=_part(across, (slice(None), cols)),
+                               dynamics=_part(dynamics, (slice(None), cols)))
             own = slice(0, 3 * len(core))  # the core's markers come first
             core_cols = cols[own]
             values[:, core_cols] = part.values[:, own]
@@ -558,14 +568,15 @@ def _spatial_blocks(centre: np.ndarray, markers: np.ndarray, size: int) -> list[
 def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_factor: float = 3.0,
                 pca: bool = True, weighting: str = "marker", passes: int = 4, factors: int = 0,
                 template: bool = True, shape: bool = True,
-                across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
+                across: tuple[np.ndarray, np.ndarray] | None = None,
+                dynamics: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
     """local_fill over every marker of the trial at once."""
     empty = np.isnan(X).all(axis=1)
     if empty.any() and not empty.all():
         # frames where nothing is seen carry no neighbours: fill the others, then the black-outs
         # from the motion on both sides (blackouts.py; the line where that cannot be done)
         inner = _fill_whole(X[~empty], neighbours, power, reach_factor, pca, weighting, passes, factors, template,
-                            shape, None if across is None else tuple(a[~empty] for a in across))
+                            shape, _part(across, ~empty), _part(dynamics, ~empty))
         values = np.full(X.shape, np.nan)
         values[~empty] = inner.values
         sd = np.full(X.shape, np.nan)
@@ -603,13 +614,15 @@ def _fill_whole(X: np.ndarray, neighbours: int = 6, power: float = 2.0, reach_fa
     # first pass and for the template predictor of every later one
     P0 = X.reshape(len(X), -1, 3)
     original = (P0, ~np.isnan(P0).any(axis=2), distance_spread(P0)) if np.isnan(X).any() else None
-    result = _local_pass(X, *args, line=False, template=template, across=across, original=original)
+    result = _local_pass(X, *args, line=False, template=template, across=across, original=original,
+                         dynamics=dynamics)
     stalled = not (np.isnan(X) & ~np.isnan(result.values)).any()
     for k in range(passes):
         # the line goes in on the last pass, or as soon as a pass fills nothing new (the same
         # input gives the same pass again; version 2 stopped there and left those gaps empty)
         last = k == passes - 1 or stalled or not np.isnan(result.values).any()
-        more = _local_pass(result.values, *args, line=last, template=template, across=across, original=original)
+        more = _local_pass(result.values, *args, line=last, template=template, across=across, original=original,
+                           dynamics=dynamics, fill_sd=result.sd)
         newly = np.isnan(result.values) & ~np.isnan(more.values)
         result.sd = np.where(newly, more.sd, result.sd)
         stalled = not newly.any()
@@ -635,8 +648,19 @@ def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
     return len(gaps), sum(bool(done[s:e, i].all()) for i, s, e in gaps)
 
 
+def _inheriting(fill, pretend, wander, carried):
+    """A predictor built on other markers' positions, whose pretend gaps (where those markers
+    are mostly observed) cannot see the error of their earlier fills inside the real gap: that
+    error, carried [gap frames, markers] (each marker's mean squared fill sd, 0 where observed),
+    is added to its pretend-gap MSE. Under heavy damage the rigid frames of later passes stand on
+    fills: on HDM_mm with every marker losing half its frames, their pretend RMSE was 7.6 mm
+    against a true 32.4, which outweighed the far better dynamics (lds.fill_trial)."""
+    extra = float(np.mean(carried)) if carried.size else 0.0
+    return fill, (None if pretend is None else pretend + extra), wander
+
+
 def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model, line, template=False,
-                across=None, original=None) -> LocalFill:
+                across=None, original=None, dynamics=None, fill_sd=None) -> LocalFill:
     """One pass of local_fill: the gaps of X with neighbours observed throughout (and, with
     `line`, the line across every other gap). `original`: the trial as given (X holds the fills of
     earlier passes) as (positions [frames, M, 3], seen [frames, M], distance_spread), on whose
@@ -648,6 +672,8 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
     seen = ~np.isnan(P).any(axis=2)
     out = X.copy()
     sd = np.where(np.isnan(X), np.nan, 0.0)
+    inherited = np.zeros((F, M)) if fill_sd is None else \
+        np.nan_to_num(fill_sd.reshape(F, M, 3) ** 2).mean(axis=2)  # earlier passes' fills (_inheriting)
     gaps = gaps_of(~seen)
     if not gaps:
         return LocalFill(out, sd, 0, 0)
@@ -669,8 +695,8 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         options = {}
         rigid = _rigid(P, seen, spread, floor, i, s, e, reach, neighbours, power)
         if rigid is not None:
-            fill, local, a = rigid
-            options["rigid"] = (fill, *scores(local, s - a, e - a, reach))
+            fill, local, a, chosen = rigid
+            options["rigid"] = _inheriting(fill, *scores(local, s - a, e - a, reach), inherited[s:e, chosen])
         if pca_pred is not None:
             pred = pca_pred[:, 3 * i:3 * i + 3]
             a, b = max(0, s - reach), min(F, e + reach)
@@ -679,7 +705,9 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
                 correction = _bridge_fill(r, s - a, e - a)
                 if correction is not None:
                     check = P[a:b, i] - pca_check[a:b, 3 * i:3 * i + 3]
-                    options["pca"] = (pred[s:e] + correction, *scores(check, s - a, e - a, reach))
+                    others = np.r_[0:i, i + 1:M]
+                    options["pca"] = _inheriting(pred[s:e] + correction, *scores(check, s - a, e - a, reach),
+                                                 inherited[s:e, others])
         if frame_model is not None:  # the frames' factor model, from whatever its frames observe
             leave_out, checks, folds, origin = frame_model
             a, b = max(0, s - reach), min(F, e + reach)
@@ -704,6 +732,16 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
                 if correction is not None:
                     check = P[a:b, i] - across[1][a:b, 3 * i:3 * i + 3]
                     options["repetitions"] = (pred[s - a:e - a] + correction, *scores(check, s - a, e - a, reach))
+        # the trial's dynamics (lds.fill_trial), scored cross-fitted: from the first pass on, since
+        # it needs no neighbour seen through the gap (heavy damage, where the others have few)
+        if dynamics is not None and (options or line):
+            a, b = max(0, s - reach), min(F, e + reach)
+            pred = dynamics[0][a:b, 3 * i:3 * i + 3]
+            if np.isfinite(pred[s - a:e - a]).all():
+                correction = _bridge_fill(P[a:b, i] - pred, s - a, e - a)
+                if correction is not None:
+                    check = P[a:b, i] - dynamics[1][a:b, 3 * i:3 * i + 3]
+                    options["dynamics"] = (pred[s - a:e - a] + correction, *scores(check, s - a, e - a, reach))
         # no neighbour set seen throughout the gap: its rigid group, whose members are seen frame
         # by frame, carries the marker; beside another predictor, or alone on the last pass (alone
         # from the first pass it took gaps that the rigid frame fills far better a pass later,
@@ -746,7 +784,7 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
             # their residuals wander over the observed window (a predictor scored worst by
             # default got half the weight beside a PCA off by 200 mm on 03_rolling)
             score = wander
-            not_regressions = np.array([n in ("rigid", "template", "repetitions") for n in names])
+            not_regressions = np.array([n in ("rigid", "template", "repetitions", "dynamics") for n in names])
             if (i, s, e) in outgrown and not_regressions.any():
                 # a gap longer than all the frames the marker is seen in nearby: a regression on
                 # the neighbours (pca, factors) extrapolates, the rigid frames and the other
@@ -829,29 +867,35 @@ class Local(Method):
     # (a rigid group checked through the gap) and keep_shape on by default, predictors of long
     # gaps weighed by their wander, no regression where a gap outgrows the frames its marker is seen in;
     # 6: the PCA predictor's axes with fixed signs (practitioners.principal_axes), markers fitted in mm;
-    # 7: black-outs bridged by splines weighted on pretend black-outs (blackouts.py), not the line
-    version = 7
+    # 7: black-outs bridged by splines weighted on pretend black-outs (blackouts.py), not the line;
+    # 8: under heavy damage (heavily_damaged) the trial's LDS as a predictor and each gap scored alone
+    version = 8
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
     memory_factor = 16  # values, sd, two passes' copies; neighbourhoods and distance bands are bounded
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
-                 weighting: str = "marker", factors: int = 0, template: bool = True, shape: bool = True):
+                 weighting: str = "auto", factors: int = 0, template: bool = True, shape: bool = True,
+                 dynamics: str = "auto"):
         self.neighbours = positive("neighbours", neighbours, integer=True)
         if self.neighbours < 3:
             raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
         self.power = float(power)
         self.reach = positive("reach", reach)
         self.pca = bool(pca)
-        if weighting not in ("marker", "gap"):
-            raise ValueError("weighting must be 'marker' (pretend-gap errors pooled over a marker's gaps) or 'gap'")
+        if weighting not in ("auto", "marker", "gap"):
+            raise ValueError("weighting must be 'marker' (pretend-gap errors pooled over a marker's gaps), 'gap' "
+                             "(each gap's own) or 'auto' (gap under heavy damage, else marker)")
         self.weighting = weighting
         if int(factors) != factors or factors < 0:
             raise ValueError("factors must be a whole number >= 0 (0: no factor model of the frames)")
         self.factors = int(factors)
         self.template = bool(template)
         self.shape = bool(shape)
+        if dynamics not in ("auto", "on", "off"):
+            raise ValueError("dynamics must be auto (under heavy damage: heavily_damaged), on or off")
+        self.dynamics = dynamics
 
     def _fit(self, Y, rng, context):
         if context.kind != "markers" or Y.shape[2] % 3:
@@ -876,9 +920,34 @@ class Local(Method):
 
     def fill_trial(self, X: np.ndarray, across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
         """local_fill of one marker trial (data units) with this method's settings; `across`:
-        predictions from other repetitions (see local_fill)."""
-        return local_fill(X, self.neighbours, self.power, self.reach, self.pca, self.weighting,
-                          factors=self.factors, template=self.template, shape=self.shape, across=across)
+        predictions from other repetitions (see local_fill). Under heavy damage (or with
+        dynamics="on") the trial's LDS is fitted first and given as the `dynamics` predictor."""
+        dynamics = None
+        heavy = heavily_damaged(X)
+        if self.dynamics == "on" or (self.dynamics == "auto" and heavy):
+            from .lds import fill_trial as lds_fill
+            fit = lds_fill(X, checks=True)
+            dynamics = (fit.values, fit.checks)
+        # pooling a marker's pretend-gap errors over its gaps assumes a predictor is the same in
+        # each; under heavy damage each gap has its own few neighbours seen through it, and the
+        # pooled scores (mostly short gaps') flattered the rigid frames of long ones: HDM_mm, every
+        # marker losing half its frames, 30.3 mm pooled against 16.0 scored gap by gap
+        weighting = self.weighting if self.weighting != "auto" else "gap" if heavy else "marker"
+        return local_fill(X, self.neighbours, self.power, self.reach, self.pca, weighting,
+                          factors=self.factors, template=self.template, shape=self.shape, across=across,
+                          dynamics=dynamics)
+
+
+HEAVY_MISSING = 0.1  # of the marker-frames
+
+
+def heavily_damaged(X: np.ndarray) -> bool:
+    """Damage the neighbour-based predictors handle poorly: fewer than three markers seen in
+    every frame (PredictMissingMarkers' PCA has no intact markers to stand on, and most gaps few
+    neighbours seen through them) and at least HEAVY_MISSING of the marker-frames missing, in a
+    trial long enough to learn dynamics from (60 frames)."""
+    seen = ~np.isnan(X.reshape(len(X), -1, 3)).any(axis=2)
+    return len(X) >= 60 and seen.all(axis=0).sum() < 3 and (~seen).mean() >= HEAVY_MISSING
 
 
 def template_fill(X: np.ndarray, marker: int, donors: list[np.ndarray], neighbours: int = 6,
