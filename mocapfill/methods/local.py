@@ -20,13 +20,20 @@ Predictors per gap (marker i missing on frames s..e-1):
 - **factors** (`factors=K`, off by default): a factor analysis of the frames about their moving
   centroid (methods/factor_frames.py), predicting i from whatever its frames observe, plus the
   same residual correction.
+- **dynamics** (under heavy damage: fewer than three markers intact and 20 % or more of the
+  marker-frames missing, `heavily_damaged`; `dynamics="on"/"off"` forces it): the trial's linear
+  dynamical system fitted by EM on its observed entries (lds.fill_trial), which needs no
+  neighbour seen through the gap, plus the same residual correction; scored on checks whose
+  parameters were refitted without the entries they predict. It competes from the first pass
+  where another predictor applies, alone from the last.
 
 All meet the observed data exactly at both ends of the gap (the interpolated correction is the
 exact residual at the boundary frames), so there is no step into or out of a fill. Each
 predictor's error is measured on pretend gaps of the same length in i's observed frames next to
 the real one, with out-of-sample predictions there (the PCA and factor models are trained on
 those very frames, so in-sample they flatter themselves: two folds of alternating frame blocks),
-pooled over i's gaps (a long gap, where some predictor has no pretend gap, weighs them all by how
+pooled over i's gaps (under heavy damage each gap's own: its neighbours are its own; a long gap,
+where some predictor has no pretend gap, weighs them all by how
 far their residuals wander over the observed window instead; one longer than every frame i is seen
 in nearby drops the regressions, pca and factors, for the rigid frames, which do not extrapolate);
 the fill is the inverse-error weighted mean of the predictors that apply,
@@ -938,7 +945,9 @@ class Local(Method):
                           dynamics=dynamics)
 
 
-HEAVY_MISSING = 0.1  # of the marker-frames
+# of the marker-frames: with every marker losing a tenth of its frames (HDM_bd) the dynamics
+# changed nothing (2.9 mm either way) and cost 12 times the time; from 30 % on they pay
+HEAVY_MISSING = 0.2
 
 
 def heavily_damaged(X: np.ndarray) -> bool:
