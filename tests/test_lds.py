@@ -126,3 +126,21 @@ def test_lds_repairs_a_real_trial_keeping_observed_values():
     assert np.array_equal(done.values[0][seen], damaged[seen]) and not np.isnan(done.values[0]).any()
     assert (done.sd[0][~seen] > 0).all() and (done.sd[0][seen] == 0).all()
     assert np.sqrt(np.mean((done.values[0] - rec.values)[~seen] ** 2)) < 20.0
+
+
+def test_the_sd_is_calibrated_on_cross_fitted_checks():
+    """The LDS's own posterior sd is far too small on real motion (every marker of a CMU dance
+    excerpt missing half its frames: its +-2 sd holds 40 % of the true values); scaled so that the
+    refitted checks' errors have a normal's median |z|, it holds 90-99.5 % (98 % measured)."""
+    truth = formats.read(fixture("cmu_85_02_200.c3d")).values
+    T, M = len(truth), truth.shape[1] // 3
+    X = truth.copy().reshape(T, M, 3)
+    for m in range(M):  # 20-frame gaps every 40 frames, staggered
+        for start in range(3 * (m % 10), T - 20, 40):
+            X[start:start + 20, m] = np.nan
+    X = X.reshape(T, -1)
+    hidden = np.isnan(X)
+    fit = lds.fill_trial(X, checks=True)
+    err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden]
+    raw, calibrated = np.mean(err <= 2 * sd), np.mean(err <= 2 * sd * fit.sd_scale)
+    assert raw < 0.6 and 0.9 <= calibrated <= 0.995, (raw, calibrated, fit.sd_scale)

@@ -224,6 +224,7 @@ class TrialFit:
     params: LDSParams
     trace: list[float]
     checks: np.ndarray | None = None  # [T, D] cross-fitted predictions of the observed entries (fill_trial)
+    sd_scale: float = 1.0             # with checks: the factor that calibrates the sd on them (fill_trial)
 
 
 def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
@@ -264,6 +265,7 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
         block = typical_gap(seen)
         fold = (np.arange(T)[:, None] // block + group[None, :]) % FOLDS
         K = params.A.shape[0]
+        z_scores = []
         for k in range(FOLDS):
             hide = fold == k
             kept = seen & ~hide
@@ -271,8 +273,16 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
             # entries were predicted by a model that had seen them (85_02's 810 frames: a check
             # RMSE of 9.9 mm against a true 83 in the real gaps)
             refit, _, _ = fit_lds(np.where(kept, Z, 0.0), kept, K, REFIT_ITER, tol, chunks=max(chunks, 1))
-            guess, _ = to_data(*predict(refit, e_step(refit, np.where(kept, Z, 0.0), kept)))
+            guess, guess_var = to_data(*predict(refit, e_step(refit, np.where(kept, Z, 0.0), kept)))
             out.checks[hide & seen] = guess[hide & seen]
+            z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen])
+        # the model's own variance is too small where the motion is not a linear system (its
+        # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
+        # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
+        # 95 % quantile overshot: 98.5-99.4 % held, the refits having a quarter less data)
+        z = np.abs(np.concatenate(z_scores))
+        z = z[np.isfinite(z)]
+        out.sd_scale = max(1.0, float(np.median(z)) / 0.674) if z.size else 1.0
     return out
 
 
@@ -299,14 +309,15 @@ class LDS(Method):
                "smoother (DynaMMo)")
     reference = "Li, McCann, Pollard & Faloutsos, KDD 2009 (DynaMMo); Ghahramani & Hinton 1996"
     # 2: the body frame estimated on data of unit size (scale-free); coordinates never seen left missing;
-    # 3: EM learns from the trial cut into pieces of chunk_frames (fit_lds), about twice as fast
-    version = 3
+    # 3: EM learns from the trial cut into pieces of chunk_frames (fit_lds), about twice as fast;
+    # 4: the sd calibrated on refitted checks (fill_trial; calibrate=False: the model's own)
+    version = 4
     single_trial = True
     independent_sequences = True
     has_variance = True
 
     def __init__(self, state_dim: int = 0, max_iter: int = 100, tol: float = 1e-6, frame: str = "body",
-                 chunk_frames: int = 240):
+                 chunk_frames: int = 240, calibrate: bool = True):
         if int(state_dim) != state_dim or state_dim < 0:
             raise ValueError("state_dim must be a whole number >= 0 (0: chosen from the trial's variance)")
         if int(max_iter) != max_iter or max_iter < 1:
@@ -319,11 +330,12 @@ class LDS(Method):
             raise ValueError("chunk_frames must be a whole number >= 0 (0: EM on the whole trial as one chain)")
         self.state_dim, self.max_iter, self.tol, self.frame = int(state_dim), int(max_iter), float(tol), frame
         self.chunk_frames = int(chunk_frames)
+        self.calibrate = bool(calibrate)
 
     def _fit(self, Y, rng, context):
         N, T, D = Y.shape
         mean, var = Y.copy(), np.zeros_like(Y)
-        trace, dims, iterations = [], [], []
+        trace, dims, iterations, scales = [], [], [], []
         markers = context.kind == "markers" and D % 3 == 0
         never = 0
         for n in range(N):
@@ -335,16 +347,17 @@ class LDS(Method):
                 continue
             data = context.to_data(Y[n])
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
-                             self.frame if markers else "lab", self.chunk_frames)
+                             self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate)
             never += int((seen.sum(axis=0) == 0).sum())
             mean[n] = context.from_data(fit.values)
-            var[n] = fit.variance / context.units_per_value ** 2
+            var[n] = fit.variance * fit.sd_scale ** 2 / context.units_per_value ** 2
+            scales.append(fit.sd_scale)
             params, lik = fit.params, fit.trace
             trace.append(lik)
             dims.append(params.A.shape[0])
             iterations.append(len(lik) - 1)
         info = {"state_dim": dims, "iterations": max(iterations, default=0),
-                "converged": all(i < self.max_iter for i in iterations)}
+                "converged": all(i < self.max_iter for i in iterations), "sd_scale": scales}
         if never:
             info["unfilled"] = "lds: coordinates never observed in their trial have nothing to be filled from"
         return Completion(mean=mean, variance=var, trace=trace[0] if len(trace) == 1 else [], info=info)
