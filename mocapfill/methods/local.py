@@ -655,13 +655,30 @@ def _gap_counts(X: np.ndarray, values: np.ndarray) -> tuple[int, int]:
     return len(gaps), sum(bool(done[s:e, i].all()) for i, s, e in gaps)
 
 
+def _external(pair: tuple[np.ndarray, np.ndarray], P: np.ndarray, i: int, s: int, e: int, reach: int):
+    """A predictor given from outside the neighbourhood (`across`, `dynamics`: predictions [frames,
+    3M] and their cross-fitted versions) for marker i's gap s..e-1: the prediction corrected to
+    meet the data at the gap's ends, with its pretend-gap and wander scores on the cross-fitted
+    residual; None where it predicts nothing in the gap or there is no end to meet."""
+    a, b = max(0, s - reach), min(len(P), e + reach)
+    pred = pair[0][a:b, 3 * i:3 * i + 3]
+    if not np.isfinite(pred[s - a:e - a]).all():
+        return None
+    correction = _bridge_fill(P[a:b, i] - pred, s - a, e - a)
+    if correction is None:
+        return None
+    check = P[a:b, i] - pair[1][a:b, 3 * i:3 * i + 3]
+    return (pred[s - a:e - a] + correction, *scores(check, s - a, e - a, reach))
+
+
 def _inheriting(fill, pretend, wander, carried):
     """A predictor built on other markers' positions, whose pretend gaps (where those markers
     are mostly observed) cannot see the error of their earlier fills inside the real gap: that
     error, carried [gap frames, markers] (each marker's mean squared fill sd, 0 where observed),
     is added to its pretend-gap MSE. Under heavy damage the rigid frames of later passes stand on
-    fills: on HDM_mm with every marker losing half its frames, their pretend RMSE was 7.6 mm
-    against a true 32.4, which outweighed the far better dynamics (lds.fill_trial)."""
+    fills. (Measured alone it changed nothing on HDM_mm with every marker losing half its frames,
+    30.3 mm either way: there the rigid frames' flattering scores, 7.6 mm against a true 32.4,
+    came from pooling over a marker's gaps, which heavy damage now turns off.)"""
     extra = float(np.mean(carried)) if carried.size else 0.0
     return fill, (None if pretend is None else pretend + extra), wander
 
@@ -731,24 +748,13 @@ def _local_pass(X, neighbours, power, reach_factor, pca, weighting, frame_model,
         # first pass it took gaps that later passes fill better from earlier fills: HDM05
         # lieDownFloor clips at 50 % damage, 39.2 mm without it, 61.0 with it; letting it alone
         # where it beat the line on the pretend gaps did no better, 44.3 against 43.7 mm overall)
-        if across is not None and (options or line):
-            a, b = max(0, s - reach), min(F, e + reach)
-            pred = across[0][a:b, 3 * i:3 * i + 3]
-            if np.isfinite(pred[s - a:e - a]).all():
-                correction = _bridge_fill(P[a:b, i] - pred, s - a, e - a)
-                if correction is not None:
-                    check = P[a:b, i] - across[1][a:b, 3 * i:3 * i + 3]
-                    options["repetitions"] = (pred[s - a:e - a] + correction, *scores(check, s - a, e - a, reach))
-        # the trial's dynamics (lds.fill_trial), scored cross-fitted: from the first pass on, since
-        # it needs no neighbour seen through the gap (heavy damage, where the others have few)
-        if dynamics is not None and (options or line):
-            a, b = max(0, s - reach), min(F, e + reach)
-            pred = dynamics[0][a:b, 3 * i:3 * i + 3]
-            if np.isfinite(pred[s - a:e - a]).all():
-                correction = _bridge_fill(P[a:b, i] - pred, s - a, e - a)
-                if correction is not None:
-                    check = P[a:b, i] - dynamics[1][a:b, 3 * i:3 * i + 3]
-                    options["dynamics"] = (pred[s - a:e - a] + correction, *scores(check, s - a, e - a, reach))
+        # the trial's dynamics (lds.fill_trial), scored cross-fitted, by the same rule: beside
+        # another predictor, alone on the last pass
+        for name, pair in (("repetitions", across), ("dynamics", dynamics)):
+            if pair is not None and (options or line):
+                option = _external(pair, P, i, s, e, reach)
+                if option is not None:
+                    options[name] = option
         # no neighbour set seen throughout the gap: its rigid group, whose members are seen frame
         # by frame, carries the marker; beside another predictor, or alone on the last pass (alone
         # from the first pass it took gaps that the rigid frame fills far better a pass later,
