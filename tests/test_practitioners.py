@@ -5,9 +5,9 @@ import pytest
 from mocapfill import formats, methods, pipeline
 from mocapfill.errors import MethodError
 from mocapfill.methods import FitContext
-from mocapfill.methods.practitioners import kalman_smooth, pmm_fill, spline_fill
+from mocapfill.methods.practitioners import kalman_smooth, marker_distances, pmm_fill, spline_fill
 
-from conftest import fixture, rmse
+from conftest import fixture, rmse, shared
 
 
 def hdm_with_gap(marker=33, start=30, stop=170):
@@ -70,6 +70,46 @@ def test_pmm_weight_scale_is_in_data_units():
     through = pipeline.complete([rec], [damaged], methods.get("pmm")(), np.random.default_rng(0), pipeline.Processing())
     direct, _ = pmm_fill(damaged)
     np.testing.assert_allclose(through.values[0], direct, atol=1e-6)
+
+
+def test_pmm_distances_observed_or_as_under_octave():
+    """A marker 100 mm from another, missing in half the frames: 100 mm over the frames where both
+    are seen; 50 under Octave's reading of the published code (the missing frames count 0)."""
+    X = np.zeros((10, 6))
+    X[:, 3] = 100.0
+    X[:5, :3] = np.nan
+    np.testing.assert_allclose(marker_distances(X, np.array([0])), [[0.0, 100.0]])
+    np.testing.assert_allclose(marker_distances(X, np.array([0]), distances="octave"), [[0.0, 50.0]])
+
+
+def _peer_scores() -> dict:
+    """The original PredictMissingMarkers' RMSE on each peer mask, from the table of its README."""
+    table = {}
+    for line in shared("peer-masks/README.md").read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0].endswith("_s0"):
+            table[cells[0]] = float(cells[1])
+    return table
+
+
+def test_pmm_reproduces_the_original_on_its_peer_masks():
+    """On the damaged copies the original was run on (under GNU Octave), `distances=octave` gives
+    its RMSE within 1 %; the paper's mean distance (MATLAB's reading, the default) does not (5.83
+    against 4.94 mm on HDM_mm), so the test can tell the two apart."""
+    stem = "HDM_mm_01-02_03_120_r50_m20_s0"
+    original = _peer_scores()[stem]
+    rec = formats.read(shared(f"peer-masks/{stem}.c3d"))
+    with np.load(shared(f"peer-masks/{stem}.npz")) as z:
+        truth, removed = z["truth"], z["removed"]
+    F = rec.frames
+
+    def score(**options):
+        filled, reason = pmm_fill(rec.values.reshape(F, -1), **options)
+        assert reason is None
+        return np.sqrt(np.mean((filled.reshape(truth.shape) - truth)[removed] ** 2))
+
+    assert abs(score(distances="octave") / original - 1) < 0.01
+    assert abs(score() / original - 1) > 0.1
 
 
 def _naive_rts(Z, m, V, Q, r, p0):

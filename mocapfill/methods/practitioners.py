@@ -52,16 +52,27 @@ def principal_axes(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 # ---------------------------------------------------------------- weighted PCA (PMM)
 
-def marker_distances(X: np.ndarray, markers: np.ndarray, max_frames: int = 1000) -> np.ndarray:
+DISTANCES = ("observed", "octave")
+
+
+def marker_distances(X: np.ndarray, markers: np.ndarray, max_frames: int = 1000,
+                     distances: str = "observed") -> np.ndarray:
     """Mean Euclidean distance [len(markers), M] from each of `markers` to every marker, over up to
-    `max_frames` regularly spaced frames where both are observed (inf if never together)."""
+    `max_frames` regularly spaced frames where both are observed (inf if never together).
+
+    `distances="octave"` averages over all the sampled frames instead, a pair counting 0 where
+    either marker is missing: what the published PredictMissingMarkers computes under GNU Octave
+    (its peer figures in ../shared/data/peer-masks are reproduced to 0.01 mm that way, and not
+    otherwise). Under MATLAB, whose pdist2 gives NaN there and nanmean skips it, it is the mean
+    over the frames where both are seen, the paper's "mean distance", and the default."""
     F = X.shape[0]
     step = max(1, int(np.ceil(F / max_frames)))
     P = X[::step].reshape(-1, X.shape[1] // 3, 3)
     d = np.linalg.norm(P[:, markers, None, :] - P[:, None, :, :], axis=3)
     seen = np.isfinite(d)
     count = seen.sum(axis=0)
-    mean = np.where(seen, d, 0.0).sum(axis=0) / np.maximum(count, 1)
+    total = np.where(seen, d, 0.0).sum(axis=0)
+    mean = total / (np.maximum(count, 1) if distances == "observed" else d.shape[0])
     return np.where(count > 0, mean, np.inf)
 
 
@@ -107,7 +118,8 @@ def pca_reconstruct(D: np.ndarray, distances: np.ndarray, weight_scale: float, m
 
 
 def pmm_predictions(Xc: np.ndarray, marker_gaps: np.ndarray, weight_scale=200.0, mm_weight=0.02,
-                    distal_threshold=0.5, min_cum_sv=0.99, folds: np.ndarray | None = None) -> tuple[np.ndarray, list[int]]:
+                    distal_threshold=0.5, min_cum_sv=0.99, folds: np.ndarray | None = None,
+                    distances: str = "observed") -> tuple[np.ndarray, list[int]]:
     """PMM's local strategy (R2) on origin-centred frames Xc [frames, 3M]: for each gapped marker,
     its reconstruction from its neighbourhood at every frame where that neighbourhood is observed
     (NaN elsewhere). Returns the predictions [frames, 3M] and the markers that could not be
@@ -119,11 +131,11 @@ def pmm_predictions(Xc: np.ndarray, marker_gaps: np.ndarray, weight_scale=200.0,
     them (two fits per marker), as cross-validation needs."""
     M = Xc.shape[1] // 3
     gapped = np.flatnonzero(marker_gaps.any(axis=0))
-    distances = marker_distances(Xc, gapped)
+    mean_distances = marker_distances(Xc, gapped, distances=distances)
     pred = np.full(Xc.shape, np.nan)
     failed = []
     for row, i in enumerate(gapped):
-        dist = distances[row]
+        dist = mean_distances[row]
         if not np.isfinite(np.delete(dist, i)).any():  # never seen beside another marker
             failed.append(i)
             continue
@@ -157,7 +169,7 @@ def pmm_predictions(Xc: np.ndarray, marker_gaps: np.ndarray, weight_scale=200.0,
 
 
 def pmm_fill(X: np.ndarray, weight_scale=200.0, mm_weight=0.02, distal_threshold=0.5, min_cum_sv=0.99,
-             strategy="local") -> tuple[np.ndarray, str | None]:
+             strategy="local", distances="observed") -> tuple[np.ndarray, str | None]:
     """Fill X [frames, 3M] (data units). Returns the filled array (NaN where impossible) and the
     reason for what stayed unfilled, if anything did."""
     X = np.array(X, dtype=np.float64)
@@ -178,12 +190,13 @@ def pmm_fill(X: np.ndarray, weight_scale=200.0, mm_weight=0.02, distal_threshold
     failed = []
     if strategy == "joint":  # R1: all gapped markers at once, weights from the nearest gapped marker
         try:
-            distances = marker_distances(Xc, gapped)
-            out = pca_reconstruct(Xc, distances.min(axis=0), weight_scale, mm_weight, min_cum_sv)
+            nearest = marker_distances(Xc, gapped, distances=distances).min(axis=0)
+            out = pca_reconstruct(Xc, nearest, weight_scale, mm_weight, min_cum_sv)
         except CannotFill:
             out, failed = Xc, list(gapped)
     else:  # R2: each gapped marker from its neighbourhood
-        out, failed = pmm_predictions(Xc, marker_gaps, weight_scale, mm_weight, distal_threshold, min_cum_sv)
+        out, failed = pmm_predictions(Xc, marker_gaps, weight_scale, mm_weight, distal_threshold, min_cum_sv,
+                                      distances=distances)
     out = np.where(np.isnan(X), out + origin, X)  # observed values exactly as given
     reason = None
     if failed:  # their gaps are still NaN in `out`
@@ -200,7 +213,7 @@ class PMM(Method):
     single_trial = True
 
     def __init__(self, weight_scale: float = 200.0, mm_weight: float = 0.02, distal_threshold: float = 0.5,
-                 min_cum_sv: float = 0.99, strategy: str = "local"):
+                 min_cum_sv: float = 0.99, strategy: str = "local", distances: str = "observed"):
         self.weight_scale = positive("weight_scale", weight_scale)   # sigma, mm
         self.mm_weight = positive("mm_weight", mm_weight)
         self.distal_threshold = positive("distal_threshold", distal_threshold)
@@ -210,13 +223,18 @@ class PMM(Method):
         if strategy not in ("local", "joint"):
             raise ValueError("strategy must be 'local' (each marker from its neighbours, R2) or 'joint' (R1)")
         self.strategy = strategy
+        if distances not in DISTANCES:
+            raise ValueError("distances must be 'observed' (each pair's mean over the frames where both are seen, "
+                             "as in MATLAB) or 'octave' (missing frames counted as 0, as the published code runs "
+                             "under GNU Octave)")
+        self.distances = distances
 
     def _fit(self, Y, rng, context):
         _require_markers(self.name, Y, context)
         N, T, D = Y.shape
         frames = context.to_data(Y).reshape(N * T, D)  # frames of all sequences together, in data units
         filled, reason = pmm_fill(frames, self.weight_scale, self.mm_weight, self.distal_threshold,
-                                  self.min_cum_sv, self.strategy)
+                                  self.min_cum_sv, self.strategy, self.distances)
         info = {"strategy": self.strategy}
         if reason:
             info["unfilled"] = reason
