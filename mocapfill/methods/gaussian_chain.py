@@ -60,7 +60,7 @@ def _forward(diag, offdiag, rhs):
             g[0] = rhs[0]
         S = 0.5 * (S + S.transpose(0, 2, 1))
         chol[t] = np.linalg.cholesky(S)
-        logdet += 2.0 * np.log(np.einsum("bkk->bk", chol[t])).sum(1)
+        logdet += 2.0 * np.log(np.diagonal(chol[t], axis1=1, axis2=2)).sum(1)
         P[t] = np.linalg.inv(S)
     return P, chol, g, logdet
 

@@ -63,6 +63,25 @@ class Posterior:
     loglik: float      # log p(observed entries)
 
 
+@dataclasses.dataclass
+class MaskGroups:
+    """The coordinates of Y grouped by their pattern of observed frames (a marker's X, Y and Z
+    share one): the per-frame sums over observed coordinates in the E and M steps are then sums
+    over the groups, three times fewer products for markers."""
+    pattern: np.ndarray   # [T * B, G] 1.0 where the group's coordinates are observed
+    inverse: np.ndarray   # [D] each coordinate's group
+    onehot: np.ndarray    # [G, D] 1.0 where coordinate d is in group g
+
+    @classmethod
+    def of(cls, seen: np.ndarray) -> "MaskGroups":
+        flat = seen.reshape(-1, seen.shape[-1])
+        patterns, inverse = np.unique(flat.T, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        onehot = np.zeros((len(patterns), flat.shape[1]))
+        onehot[inverse, np.arange(flat.shape[1])] = 1.0
+        return cls(np.ascontiguousarray(patterns.T, dtype=float), inverse, onehot)
+
+
 def _inv(M: np.ndarray) -> np.ndarray:
     M = 0.5 * (M + M.T)
     return np.linalg.inv(M)
@@ -74,14 +93,18 @@ def e_step(p: LDSParams, Y: np.ndarray, seen: np.ndarray) -> Posterior:
     return Posterior(post.mean[:, 0], post.cov[:, 0], post.cross[:, 0], post.loglik)
 
 
-def e_step_batch(p: LDSParams, Y: np.ndarray, seen: np.ndarray) -> Posterior:
+def e_step_batch(p: LDSParams, Y: np.ndarray, seen: np.ndarray, groups: MaskGroups | None = None) -> Posterior:
     """e_step for B independent sequences of one model, Y [T, B, D]: every array of the
-    posterior gains the axis B after T, and the log-likelihood is their sum."""
+    posterior gains the axis B after T, and the log-likelihood is their sum. `groups`:
+    MaskGroups.of(seen), when the caller has it."""
     T, B, D = Y.shape
     K = p.A.shape[0]
+    groups = groups or MaskGroups.of(seen)
     w = seen / p.r                                            # [T, B, D] o_t / r
     resid = np.where(seen, Y - p.mu, 0.0)
-    G = (w.reshape(T * B, D) @ (p.C[:, :, None] * p.C[:, None, :]).reshape(D, K * K)).reshape(T, B, K, K)
+    # C^T diag(o_t / r) C, summed group by group
+    outer = (p.C[:, :, None] * p.C[:, None, :]).reshape(D, K * K) / p.r[:, None]
+    G = (groups.pattern @ (groups.onehot @ outer)).reshape(T, B, K, K)
     b = (w * resid) @ p.C                                    # [T, B, K]
     Qi, V0i = _inv(p.Q), _inv(p.V0)
     AtQi = p.A.T @ Qi
@@ -107,10 +130,12 @@ def m_step(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float) -> LD
     return m_step_batch(Y[:, None], seen[:, None], batched, floor)
 
 
-def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float) -> LDSParams:
+def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float,
+                 groups: MaskGroups | None = None) -> LDSParams:
     """m_step for B sequences of one model (Y [T, B, D], the posterior of e_step_batch): the
     sums run over every sequence's frames, and m0, V0 are those of the B first states."""
     T, B, D = Y.shape
+    groups = groups or MaskGroups.of(seen)
     mean, cov = post.mean, post.cov
     K = mean.shape[2]
     second = cov + mean[..., :, None] * mean[..., None, :]              # E[x_t x_t^T] [T, B, K, K]
@@ -128,12 +153,11 @@ def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float)
     aug = np.empty((n_rows, K + 1, K + 1))
     aug[:, :K, :K], aug[:, :K, K] = second.reshape(n_rows, K, K), mean.reshape(n_rows, K)
     aug[:, K, :K], aug[:, K, K] = mean.reshape(n_rows, K), 1.0
-    o = seen.reshape(n_rows, D).astype(float)
-    S = (o.T @ aug.reshape(n_rows, -1)).reshape(D, K + 1, K + 1)
+    S = (groups.pattern.T @ aug.reshape(n_rows, -1))[groups.inverse].reshape(D, K + 1, K + 1)
     y0 = np.where(seen, Y, 0.0).reshape(n_rows, D)
     u = np.concatenate([y0.T @ mean.reshape(n_rows, K), y0.sum(axis=0)[:, None]], axis=1)   # [D, K+1]
     coef = np.linalg.solve(S + 1e-12 * np.eye(K + 1)[None], u[..., None])[..., 0]
-    n = np.maximum(o.sum(axis=0), 1.0)
+    n = np.maximum(seen.reshape(n_rows, D).sum(axis=0), 1.0)
     r = ((y0 ** 2).sum(axis=0) - (coef * u).sum(axis=1)) / n
     return LDSParams(A, Q, coef[:, :K], coef[:, K], np.maximum(r, floor), m0, V0)
 
@@ -198,12 +222,13 @@ def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_i
     params = initial(Y, seen, state_dim, floor)
     chunks = max(1, min(int(chunks), len(Y) // 2))
     Yc, sc = chunked(Y, seen, chunks)
-    post = e_step_batch(params, Yc, sc)
+    groups = MaskGroups.of(sc)
+    post = e_step_batch(params, Yc, sc, groups)
     trace = [post.loglik]
     for it in range(max_iter):
         progress.step("lds EM iteration", it + 1, max_iter)
-        params = m_step_batch(Yc, sc, post, floor)
-        post = e_step_batch(params, Yc, sc)
+        params = m_step_batch(Yc, sc, post, floor, groups)
+        post = e_step_batch(params, Yc, sc, groups)
         trace.append(post.loglik)
         if abs(trace[-1] - trace[-2]) <= tol * abs(trace[-2]):
             break
