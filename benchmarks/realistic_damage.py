@@ -3,13 +3,15 @@
 
     python benchmarks/realistic_damage.py [--files A.c3d,B.c3d] [--methods pmm,interp] [--seeds 0,1,2]
         [--ratios 0.1,0.5] [--units-fracs 0.2,1.0] [--segment-seconds 2] [--unit marker|frame]
-        [--out docs/results/realistic-damage]
+        [--no-validate] [--out docs/results/realistic-damage]
 
 Default damage: `mask --ratio 0.5 --units-frac 0.2 --segment-seconds 2` (a fifth of the markers
 lose half their frames, about 10 % of the data). Prints, per file, damage and method, the RMSE
-over the removed coordinates (mean and std over the seeds), the share of them filled, and the
-wall time of the repair. `default` is `mocapfill repair` with no --method, exactly as a user runs
-it (with --validate). `--unit frame` removes whole frames (black-outs: every marker missing
+over the removed coordinates (mean and std over the seeds), the share of them filled, the share
+of the true values within +-2 sd of the fill (for methods that write an uncertainty.h5; over the
+seeds pooled) and the wall time of the repair. `default` is `mocapfill repair` with no --method,
+exactly as a user runs it (with --validate; `--no-validate` for every repair, which changes no
+fill, only the time). `--unit frame` removes whole frames (black-outs: every marker missing
 together). The repairs write no plots. With --out, the table also goes into
 OUT/summary.md with the command, version, commit, method versions and machine.
 """
@@ -40,6 +42,7 @@ def main():
     ap.add_argument("--units-fracs", default="0.2")
     ap.add_argument("--segment-seconds", type=float, default=2.0)
     ap.add_argument("--unit", choices=["marker", "frame"], default="marker")
+    ap.add_argument("--no-validate", action="store_true")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     methods = args.methods.split(",")
@@ -56,12 +59,12 @@ def main():
 
     say(f"damage: mask --ratio R --units-frac F --segment-seconds {args.segment_seconds} --unit {args.unit}, "
         f"seeds {seeds}")
-    say(f"{'file':<26} {'R':>4} {'F':>4} {'method':<8} {'RMSE mm':>14} {'filled':>8} {'seconds':>8}")
+    say(f"{'file':<26} {'R':>4} {'F':>4} {'method':<8} {'RMSE mm':>14} {'filled':>8} {'+-2 sd':>7} {'seconds':>8}")
     for name in args.files.split(","):
         src = DATA / name if not Path(name).exists() else Path(name)
         for ratio in ratios:
             for frac in fracs:
-                damage(src, ratio, frac, args.segment_seconds, methods, seeds, say, args.unit)
+                damage(src, ratio, frac, args.segment_seconds, methods, seeds, say, args.unit, not args.no_validate)
     if args.out:
         title = ("Black-outs (every marker missing together): the default repair against interpolation, splines and "
                  "PredictMissingMarkers" if args.unit == "frame" else
@@ -70,8 +73,9 @@ def main():
                      "realistic_damage.py", sys.argv[1:], made_by, lines + ["```"])
 
 
-def damage(src, ratio, frac, segment_seconds, methods, seeds, say=print, unit="marker"):
+def damage(src, ratio, frac, segment_seconds, methods, seeds, say=print, unit="marker", validate=True):
     results = {m: ([], [], []) for m in methods}
+    inside = {m: [] for m in methods}  # per removed value with an sd: within +-2 sd of the truth
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
             tmp = Path(tmp)
@@ -80,7 +84,7 @@ def damage(src, ratio, frac, segment_seconds, methods, seeds, say=print, unit="m
             masked = tmp / "masked" / src.name
             truth, removed = read_truth(tmp / "masked" / (src.stem + ".truth.h5"))
             for m in methods:
-                options = RepairOptions(seed=seed, plots=False)
+                options = RepairOptions(seed=seed, plots=False, validate=validate)
                 if m != "default":
                     options = dataclasses.replace(options, method=m)
                 started = time.perf_counter()
@@ -89,13 +93,18 @@ def damage(src, ratio, frac, segment_seconds, methods, seeds, say=print, unit="m
                 out = formats.read(tmp / m / src.name).values
                 err = (out - truth)[removed]
                 done = np.isfinite(err)
+                sd_path = tmp / m / f"{src.stem}.uncertainty.h5"
+                if sd_path.exists():
+                    sd = formats.read(sd_path).values[removed]
+                    inside[m].append(np.abs(err[done]) <= 2 * sd[done])
                 results[m][0].append(float(np.sqrt(np.mean(err[done] ** 2))) if done.any() else float("nan"))
                 results[m][1].append(done.mean())
                 results[m][2].append(seconds)
     for m in methods:
         r, f, s = (np.array(v) for v in results[m])
         rm = f"{np.nanmean(r):6.1f} ({np.nanstd(r):4.1f})" if np.isfinite(r).any() else "   n/a"
-        say(f"{src.name:<26} {ratio:4.2f} {frac:4.2f} {m:<8} {rm:>14} {100 * f.mean():7.1f}% {s.mean():8.2f}")
+        cover = f"{100 * np.concatenate(inside[m]).mean():6.1f}%" if inside[m] else f"{'-':>7}"
+        say(f"{src.name:<26} {ratio:4.2f} {frac:4.2f} {m:<8} {rm:>14} {100 * f.mean():7.1f}% {cover} {s.mean():8.2f}")
 
 
 if __name__ == "__main__":
