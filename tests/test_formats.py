@@ -339,6 +339,28 @@ def test_clinical_c3d_fills_markers_only_and_keeps_model_outputs_byte_identical(
     assert error < 3.0, error  # mm, over the removed values (1.4 mm when written)
 
 
+def test_scalars_stored_as_points_are_model_outputs():
+    """The Oxford foot model's ArchHeight (a height in Z, X = Y = 0 in every frame) is listed in no
+    model-output group: it is told from the data, never damaged by `mask` nor filled, and the
+    rule catches no marker of the shared trials."""
+    from conftest import shared
+    from mocapfill.formats.c3d import is_scalar_point
+    rec = formats.read(shared("gait/biomechzoo-straight/HC030A05.c3d"))
+    assert "RArchHeight" not in rec.names and "LArchHeight" not in rec.names and "RHEE" in rec.names
+    assert len(rec.names) == 65
+    for name in ("HDM_mm_01-02_03_120.c3d", "85_02.c3d", "03_rolling.c3d"):
+        other = formats.read(shared(name))
+        points = other.values.reshape(other.frames, -1, 3)
+        assert not any(is_scalar_point(points[:, m]) for m in range(points.shape[1])), name
+    height = np.zeros((5, 3))
+    height[:, 2] = [16.5, 16.6, np.nan, 17.4, 16.0]
+    height[2] = np.nan
+    assert is_scalar_point(height) and not is_scalar_point(height[:1])
+    moving = height.copy()
+    moving[:, 0] = [0.0, 0.0, np.nan, 0.1, 0.0]
+    assert not is_scalar_point(moving)
+
+
 TRC_FILES = ["formats/trc/opensim-core_dataWithBlanksForMissingMarkers.trc", "formats/trc/opensim-core_markers_walk.trc",
              "formats/trc/pose2sim_S00_P01_T02_Participants1-2_P1_0-100.trc", "gait/motion_capture_run.trc",
              "gait/subject01_walk1.trc"]

@@ -33,8 +33,8 @@ def point_kinds(reader, labels: list[str]) -> list[str]:
     """Each point's kind: "model output" (listed in POINT:ANGLES, FORCES, MOMENTS, POWERS, SCALARS
     or REACTIONS), "virtual" (computed from the markers: listed in another POINT:TYPE_GROUPS group
     such as MODELED_MARKERS, or so named: _points.is_virtual) or "marker". A model's other
-    computed points (the Oxford foot model's LArchHeight, LHE1, ...) are not told apart by their
-    names and count as markers."""
+    computed points (the Oxford foot model's LHE1, ...) are not told apart by their names and
+    count as markers; its scalars stored in points are found from the data (is_scalar_point)."""
     def listed(name):
         try:
             param = reader.get(f"POINT:{name}")
@@ -62,6 +62,17 @@ def point_kinds(reader, labels: list[str]) -> list[str]:
         else:
             kinds.append("marker")
     return kinds
+
+
+def is_scalar_point(xyz: np.ndarray) -> bool:
+    """A point [frames, 3] whose observed frames (two or more) all have two of the coordinates
+    exactly 0: a model's scalar stored in a point (the Oxford foot model's LArchHeight and
+    RArchHeight, a height in Z, in the 12 shared overground gait trials), not a position. No
+    marker sits exactly on two lab axes; filled from the markers it was 126 mm off a 17 mm value."""
+    seen = ~np.isnan(xyz).any(axis=1)
+    if seen.sum() < 2:
+        return False
+    return int((xyz[seen] == 0.0).all(axis=0).sum()) >= 2
 
 
 def _point_labels(reader) -> list[str]:
@@ -202,13 +213,7 @@ def read(path: Path, rate=None) -> Recording:
             labels += [f"M{i + 1:03d}" for i in range(len(labels), lay["points"])]
         labels = [label or f"M{i + 1:03d}" for i, label in enumerate(labels[: lay["points"]])]
         kinds = point_kinds(reader, labels)
-        lay["markers"] = np.array([i for i, k in enumerate(kinds) if k == "marker"], dtype=np.int64)
-        lay["model_outputs"] = kinds.count("model output")
-        lay["virtual_points"] = kinds.count("virtual")
         lay["header_notes"] = reader.header_notes
-        if lay["markers"].size == 0:
-            raise InputError(path, f"holds no marker data: its {lay['points']} points are "
-                                   f"{lay['model_outputs']} model outputs and {lay['virtual_points']} virtual points")
         point_rate = float(reader.point_rate)
         units = None  # not stated: formats.read takes --units, else mm
         try:
@@ -226,6 +231,13 @@ def read(path: Path, rate=None) -> Recording:
     invalid |= np.all(xyz == 0.0, axis=2)  # (0, 0, 0) is the other common convention
     invalid |= ~np.all(np.isfinite(xyz), axis=2)
     xyz[invalid] = np.nan
+    kinds = [("model output" if k == "marker" and is_scalar_point(xyz[:, i]) else k) for i, k in enumerate(kinds)]
+    lay["markers"] = np.array([i for i, k in enumerate(kinds) if k == "marker"], dtype=np.int64)
+    lay["model_outputs"] = kinds.count("model output")
+    lay["virtual_points"] = kinds.count("virtual")
+    if lay["markers"].size == 0:
+        raise InputError(path, f"holds no marker data: its {lay['points']} points are "
+                               f"{lay['model_outputs']} model outputs and {lay['virtual_points']} virtual points")
     # only the markers are the recording: model outputs and virtual points stay in the file as
     # they are (a write copies the source and patches marker words only)
     markers = lay["markers"]
