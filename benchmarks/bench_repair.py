@@ -7,7 +7,10 @@ subprocess, --validate and the plots on).
    damage (`mask --ratio 0.5 --units-frac 0.2 --segment-seconds 2`). Prints the wall time of the
    default repair against the 60-s target, and, measured in the same run on the same file, the
    repair with `--method interp` (reading, writing, validation and plots around the cheapest fill:
-   the floor the default cannot go below) and with `--method pmm`.
+   the floor the default cannot go below), with `--method pmm` and with `--method lds` (the trial's
+   linear dynamical system alone, against the target of 5 x pmm's time). Then the same frames with
+   every marker damaged (`--units-frac 1`, heavy damage, where the default fits that LDS and checks
+   it on refitted folds): the default and `--method lds` again.
 2. An archive: N damaged excerpts (600 to 1200 frames) cut from the three shared trials, repaired
    in one command with `--jobs`. The peak resident memory of the whole process tree (the command and
    its workers, polled every 50 ms from /proc) is printed for N/10 files and for N files, and for
@@ -106,8 +109,19 @@ def long_trial(tmp: Path):
     default, _ = run_measured(["repair", str(masked), "-o", str(tmp / "d")])
     floor, _ = run_measured(["repair", str(masked), "-o", str(tmp / "i"), "--method", "interp"])
     pmm, _ = run_measured(["repair", str(masked), "-o", str(tmp / "p"), "--method", "pmm"])
+    lds, _ = run_measured(["repair", str(masked), "-o", str(tmp / "l"), "--method", "lds"])
     print(f"   default repair {default:.1f} s (target 60 s); same run: --method interp {floor:.1f} s "
           f"(the floor), --method pmm {pmm:.1f} s; default / floor = {default / floor:.1f}")
+    print(f"   --method lds {lds:.1f} s = {lds / pmm:.1f} x pmm (target 5 x)")
+    mask_run([str(tmp / "long.c3d")], tmp / "heavy", MaskOptions(ratio=0.5, units_frac=1.0, segment_seconds=2, seed=0))
+    heavy = tmp / "heavy" / "long.c3d"
+    h = formats.read(heavy)
+    print(f"   every marker damaged: {100 * np.isnan(h.values).mean():.1f} % missing")
+    default, _ = run_measured(["repair", str(heavy), "-o", str(tmp / "hd")])
+    floor, _ = run_measured(["repair", str(heavy), "-o", str(tmp / "hi"), "--method", "interp"])
+    lds, _ = run_measured(["repair", str(heavy), "-o", str(tmp / "hl"), "--method", "lds"])
+    print(f"   default repair {default:.1f} s (target 60 s); same run: --method interp {floor:.1f} s, "
+          f"--method lds {lds:.1f} s")
 
 
 def archive(tmp: Path, count: int, jobs: int):
