@@ -144,3 +144,21 @@ def test_the_sd_is_calibrated_on_cross_fitted_checks():
     err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden]
     raw, calibrated = np.mean(err <= 2 * sd), np.mean(err <= 2 * sd * fit.sd_scale)
     assert raw < 0.6 and 0.9 <= calibrated <= 0.995, (raw, calibrated, fit.sd_scale)
+
+
+def test_the_sd_is_calibrated_on_the_damaged_coordinates():
+    """With a fifth of the markers damaged, checks of the intact markers (easier to predict) made
+    the scale too small (+-2 sd held 87 % of the true values for one of these three damages); the
+    checks of the coordinates with gaps alone give 90-99.5 % on each (98-99 % measured)."""
+    truth = formats.read(fixture("cmu_85_02_200.c3d")).values
+    T, M = len(truth), truth.shape[1] // 3
+    for offset in range(3):
+        X = truth.copy().reshape(T, M, 3)
+        for m in range(offset, M, 5):  # 20-frame gaps every 40 frames, staggered
+            for start in range(3 * (m % 10), T - 20, 40):
+                X[start:start + 20, m] = np.nan
+        X = X.reshape(T, -1)
+        hidden = np.isnan(X)
+        fit = lds.fill_trial(X, checks=True)
+        err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden] * fit.sd_scale
+        assert 0.9 <= np.mean(err <= 2 * sd) <= 0.995, (offset, np.mean(err <= 2 * sd), fit.sd_scale)

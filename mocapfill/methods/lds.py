@@ -291,6 +291,10 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
         fold = (np.arange(T)[:, None] // block + group[None, :]) % FOLDS
         K = params.A.shape[0]
         z_scores = []
+        # the sd is for the fills, so it is calibrated on the checks of the coordinates that have
+        # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
+        # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
+        calibrated = (~seen).any(axis=0)
         for k in range(FOLDS):
             hide = fold == k
             kept = seen & ~hide
@@ -300,7 +304,7 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
             refit, _, _ = fit_lds(np.where(kept, Z, 0.0), kept, K, REFIT_ITER, tol, chunks=max(chunks, 1))
             guess, guess_var = to_data(*predict(refit, e_step(refit, np.where(kept, Z, 0.0), kept)))
             out.checks[hide & seen] = guess[hide & seen]
-            z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen])
+            z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen & calibrated])
         # the model's own variance is too small where the motion is not a linear system (its
         # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
         # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
@@ -335,8 +339,9 @@ class LDS(Method):
     reference = "Li, McCann, Pollard & Faloutsos, KDD 2009 (DynaMMo); Ghahramani & Hinton 1996"
     # 2: the body frame estimated on data of unit size (scale-free); coordinates never seen left missing;
     # 3: EM learns from the trial cut into pieces of chunk_frames (fit_lds), about twice as fast;
-    # 4: the sd calibrated on refitted checks (fill_trial; calibrate=False: the model's own)
-    version = 4
+    # 4: the sd calibrated on refitted checks (fill_trial; calibrate=False: the model's own);
+    # 5: calibrated on the checks of the coordinates that have gaps only (the fills are unchanged)
+    version = 5
     single_trial = True
     independent_sequences = True
     has_variance = True
