@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from mocapfill import formats
+from mocapfill.methods.lds import bridged
 from mocapfill.methods.practitioners import pmm_fill
 from mocapfill.repair import RepairOptions
 from mocapfill.repair import run as repair_run
@@ -46,15 +47,6 @@ def published() -> dict:
     return table
 
 
-def linear(values: np.ndarray) -> np.ndarray:
-    out = values.reshape(len(values), -1).copy()
-    frames = np.arange(len(out))
-    for column in out.T:
-        known = np.isfinite(column)
-        column[~known] = np.interp(frames[~known], frames[known], column[known])
-    return out
-
-
 def score(out: np.ndarray, truth: np.ndarray, removed: np.ndarray) -> float:
     err = (out.reshape(truth.shape) - truth)[removed]
     return float(np.sqrt(np.mean(err ** 2)))
@@ -65,7 +57,7 @@ def main():
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     from mocapfill.report import provenance, write_result
-    made_by = provenance(["local", "pmm", "spline"])
+    made_by = provenance(["local", "pmm"])
     reference = published()
     lines = ["```"]
 
@@ -74,12 +66,15 @@ def main():
         lines.append(text)
 
     say(f"{'file':<22} {'method':<22} {'RMSE mm':>8} {'original':>9} {'ratio':>6} {'seconds':>8}")
+    trials = {}  # stem: (damaged values, truth, removed), read once for both parts
     for stem in STEMS:
         damaged = DATA / f"{stem}_r50_m20_s0.c3d"
         with np.load(DATA / f"{stem}_r50_m20_s0.npz") as z:
             truth, removed = z["truth"], z["removed"]
+        values = formats.read(damaged).values
+        trials[stem] = values, truth, removed
         started = time.perf_counter()
-        rmse = score(linear(formats.read(damaged).values), truth, removed)
+        rmse = score(bridged(values, ~np.isnan(values)), truth, removed)
         original = reference[stem]["linear"]
         say(f"{stem:<22} {'linear':<22} {rmse:8.2f} {original:9.2f} {rmse / original:6.2f} "
             f"{time.perf_counter() - started:8.1f}")
@@ -96,9 +91,7 @@ def main():
     say("")
     say("short trials: pmm / pmm distances=octave on 202-frame windows, one every 400 frames")
     for stem in STEMS[:2]:
-        values = formats.read(DATA / f"{stem}_r50_m20_s0.c3d").values
-        with np.load(DATA / f"{stem}_r50_m20_s0.npz") as z:
-            truth, removed = z["truth"], z["removed"]
+        values, truth, removed = trials[stem]
         ratios = []
         for start in range(0, len(values) - 202, 400):
             window = slice(start, start + 202)

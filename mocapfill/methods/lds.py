@@ -301,8 +301,8 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
             # parameters learned without the fold: under the full fit's own parameters the hidden
             # entries were predicted by a model that had seen them (85_02's 810 frames: a check
             # RMSE of 9.9 mm against a true 83 in the real gaps)
-            refit, _, _ = fit_lds(np.where(kept, Z, 0.0), kept, K, REFIT_ITER, tol, chunks=max(chunks, 1))
-            guess, guess_var = to_data(*predict(refit, e_step(refit, np.where(kept, Z, 0.0), kept)))
+            refit, refit_post, _ = fit_lds(np.where(kept, Z, 0.0), kept, K, REFIT_ITER, tol, chunks=max(chunks, 1))
+            guess, guess_var = to_data(*predict(refit, refit_post))  # (fit_lds's whole-trial posterior)
             out.checks[hide & seen] = guess[hide & seen]
             z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen & calibrated])
         # the model's own variance is too small where the motion is not a linear system (its
