@@ -24,12 +24,24 @@ from .errors import InternalError, MocapfillError, UsageError
 
 _THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 _worker_shared: tuple = ()
+_alone = False  # the running task is alone in its process (map_tasks in-process): task_has_cores
 
 
-def _call(func, args, shared: tuple = ()):
+def task_has_cores() -> bool:
+    """True inside a task that map_tasks runs in its own process with no other task beside it,
+    on a machine that gives the process two cores or more: its batched steps may then split in
+    two threads (spd.two_threads). They split only where each half computes exactly what the
+    whole would, so the numbers do not depend on it; workers of --jobs never split, the cores
+    being theirs to share."""
+    return _alone and len(os.sched_getaffinity(0)) >= 2
+
+
+def _call(func, args, shared: tuple = (), alone: bool = False):
     """func(*shared, *args) with one BLAS thread; `shared` is () or a 1-tuple (it crosses process
-    boundaries intact)."""
+    boundaries intact). `alone`: no other task runs meanwhile (task_has_cores)."""
     from threadpoolctl import threadpool_limits
+    global _alone
+    outer, _alone = _alone, alone
     try:
         with threadpool_limits(limits=1):
             return func(*shared, *args)
@@ -41,6 +53,8 @@ def _call(func, args, shared: tuple = ()):
         if os.environ.get("MOCAPFILL_DEBUG"):
             raise
         return InternalError.of(exc)
+    finally:
+        _alone = outer
 
 
 def _init_worker(shared):
@@ -92,7 +106,7 @@ def map_tasks(func, tasks: list[tuple], jobs: int = 1, progress=None, on_result=
         return _on_dask(func, tasks, shared, scheduler, results, finished)
     if jobs <= 1 or total <= 1:
         for i, t in enumerate(tasks):
-            results[i] = _call(func, t, shared)
+            results[i] = _call(func, t, shared, alone=True)
             finished(i, i + 1)
         return results
     context = multiprocessing.get_context("spawn")

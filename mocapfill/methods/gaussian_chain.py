@@ -46,14 +46,18 @@ def _right(X, off):
 
 
 def _forward(diag, offdiag, rhs):
+    """S_t^-1, the Cholesky factors of S_t, the forward information g_t, log|J|, and the products
+    S_t^-1 J_(t,t+1) for t < T (the backward pass's smoother gains, computed here once)."""
     T = diag.shape[0]
     P = np.empty_like(diag)    # S_t^-1
     chol = np.empty_like(diag)  # Cholesky factors of S_t
+    PJ = np.empty((max(T - 1, 0),) + diag.shape[1:])  # S_t^-1 J_(t,t+1)
     g = np.empty_like(rhs)
     logdet = np.zeros(diag.shape[1])
     for t in range(T):
         if t:
-            S = diag[t] - _left(offdiag, _right(P[t - 1], offdiag))
+            PJ[t - 1] = _right(P[t - 1], offdiag)
+            S = diag[t] - _left(offdiag, PJ[t - 1])
             g[t] = rhs[t] - _left(offdiag, _mv(P[t - 1], g[t - 1]))
         else:
             S = diag[0]
@@ -62,7 +66,7 @@ def _forward(diag, offdiag, rhs):
         chol[t] = np.linalg.cholesky(S)
         logdet += 2.0 * np.log(np.diagonal(chol[t], axis1=1, axis2=2)).sum(1)
         P[t] = np.linalg.inv(S)
-    return P, chol, g, logdet
+    return P, chol, g, logdet, PJ
 
 
 def _coupled(offdiag, x):
@@ -74,28 +78,44 @@ def _coupled(offdiag, x):
 
 def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: bool = False):
     """Means [T, B, K], marginal covariances [T, B, K, K], the diagonals of Cov(x_t, x_(t+1))
-    [T-1, B, K] (with `full_cross` the whole blocks [T-1, B, K, K]) and log|J| [B]."""
-    T = diag.shape[0]
-    P, _, g, logdet = _forward(diag, offdiag, rhs)
+    [T-1, B, K] (with `full_cross` the whole blocks [T-1, B, K, K]) and log|J| [B].
+
+    The B chains are independent: with B >= 2 and blocks of K >= SPLIT_K they run in two threads
+    of B/2 each (spd.two_threads: numpy's batched inverse and products release the GIL), with
+    the same result."""
+    T, B = diag.shape[:2]
+    K = rhs.shape[2]
     mean = np.empty_like(rhs)
     cov = np.empty_like(diag)
     cross = np.empty((max(T - 1, 0),) + (diag.shape[1:] if full_cross else rhs.shape[1:]))
-    mean[T - 1] = _mv(P[T - 1], g[T - 1])
-    cov[T - 1] = P[T - 1]
-    for t in range(T - 2, -1, -1):
-        mean[t] = _mv(P[t], g[t] - _coupled(offdiag, mean[t + 1]))
-        G = -_right(P[t], offdiag)               # the smoother gain -S_t^-1 J_(t,t+1)
-        C = G @ cov[t + 1]                       # Cov(x_t, x_(t+1))
-        cov[t] = P[t] + C @ G.transpose(0, 2, 1)
-        cross[t] = C if full_cross else np.einsum("bkk->bk", C)
+    logdet = np.empty(B)
+
+    def work(part):
+        off = offdiag[part]
+        P, _, g, logdet[part], PJ = _forward(diag[:, part], off, rhs[:, part])
+        m, c = mean[:, part], cov[:, part]
+        m[T - 1] = _mv(P[T - 1], g[T - 1])
+        c[T - 1] = P[T - 1]
+        for t in range(T - 2, -1, -1):
+            m[t] = _mv(P[t], g[t] - _coupled(off, m[t + 1]))
+            G = -PJ[t]                               # the smoother gain -S_t^-1 J_(t,t+1)
+            C = G @ c[t + 1]                         # Cov(x_t, x_(t+1))
+            c[t] = P[t] + C @ G.transpose(0, 2, 1)
+            cross[t, part] = C if full_cross else np.einsum("bkk->bk", C)
+
+    from .spd import two_threads
+    two_threads(work, B, min_split=2 if K >= SPLIT_K else B + 1)
     return mean, cov, cross, logdet
+
+
+SPLIT_K = 12  # smaller blocks: a step's numpy calls are too short for two threads to gain
 
 
 def sample(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One exact joint draw x_1..x_T [T, B, K] (forward filtering, backward sampling):
     x_T ~ N(S_T^-1 g_T, S_T^-1), x_t | x_(t+1) ~ N(S_t^-1 (g_t - J_(t,t+1) x_(t+1)), S_t^-1)."""
     T = diag.shape[0]
-    P, chol, g, _ = _forward(diag, offdiag, rhs)
+    P, chol, g, _, _ = _forward(diag, offdiag, rhs)
     noise = rng.standard_normal(rhs.shape)
     x = np.empty_like(rhs)
     for t in range(T - 1, -1, -1):

@@ -51,6 +51,7 @@ import numpy as np
 from .. import progress
 from . import Completion, Method, blackouts, factor_frames, positive
 from ..recording import largest_steps, runs_of_true
+from .nanstats import column_median, column_quantile
 from .practitioners import Spline, pmm_predictions
 
 # pretend gaps used to score a predictor around each real gap (each side, nearest first)
@@ -264,23 +265,20 @@ def rigid_groups(P, seen, spread, i, s, e, reference, candidates: int = GROUP_CA
         return []
     # the nearest candidates: a body segment is local (while the subject keeps still every marker
     # looks rigid with i: a pelvis marker with a foot marker on 03_rolling)
-    with np.errstate(all="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # pairs never seen together: NaN, not used
-        near = np.nanmedian(np.linalg.norm(P[reference][:, pool] - P[reference, i][:, None], axis=2), axis=0)
+    with np.errstate(all="ignore"):  # pairs never seen together: NaN, not used
+        near = column_median(np.linalg.norm(P[reference][:, pool] - P[reference, i][:, None], axis=2))
     pool = pool[np.argsort(near, kind="stable")[:candidates]]
     pool = pool[np.argsort(spread[i, pool], kind="stable")]
     in_gap, at_ref = P[s:e][:, pool], P[reference][:, pool]
-    consistent = np.zeros((pool.size, pool.size), dtype=bool)
     need = min(10, max(1, (e - s) // 2))
-    for a in range(pool.size):
-        with np.errstate(all="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            ref = np.nanmedian(np.linalg.norm(at_ref[:, a:a + 1] - at_ref, axis=2), axis=0)
-            dev = np.abs(np.linalg.norm(in_gap[:, a:a + 1] - in_gap, axis=2) - ref) / ref
+    n = pool.size
+    with np.errstate(all="ignore"):  # every pair at once: [frames, a, b] -> columns a * n + b
+        ref = column_median(np.linalg.norm(at_ref[:, :, None] - at_ref[:, None], axis=3).reshape(len(at_ref), -1))
+        dev = np.abs(np.linalg.norm(in_gap[:, :, None] - in_gap[:, None], axis=3).reshape(e - s, -1) - ref) / ref
         enough = np.isfinite(dev).sum(axis=0) >= need
-        q = np.full(pool.size, np.inf)
-        q[enough] = np.nanquantile(dev[:, enough], 0.9, axis=0)
-        consistent[a] = q <= tolerance
+        q = np.full(n * n, np.inf)
+        q[enough] = column_quantile(dev[:, enough], 0.9)
+    consistent = (q <= tolerance).reshape(n, n)
     consistent &= consistent.T
     groups = []
     for seed in range(pool.size):
@@ -390,8 +388,8 @@ def rigid_pairs(P: np.ndarray, seen: np.ndarray, markers: np.ndarray, relative_t
         enough = both.sum(axis=0) >= min(min_frames, max(3, len(S) // 4))
         if not enough.any():
             continue
-        med = np.nanmedian(d[:, enough], axis=0)
-        dev = np.nanquantile(np.abs(d[:, enough] - med), 0.95, axis=0)
+        med = column_median(d[:, enough])
+        dev = column_quantile(np.abs(d[:, enough] - med), 0.95)
         near = np.zeros(med.size, dtype=bool)
         near[np.argsort(med, kind="stable")[:nearest]] = True
         rigid = (dev <= relative_tolerance * med) & near & (med > 0)  # coincident markers carry no shape

@@ -303,10 +303,13 @@ def solve_batch(packed: np.ndarray, rhs: np.ndarray, K: int, scale: float = 1.0,
     return (cov if inverse is None else cov[inverse]), mean, logdet
 
 
-def two_threads(work, n: int):
-    """work(slice) over range(n), split in two threads when that is worth it (ctypes LAPACK calls,
-    numpy's batched loops and einsum release the GIL: two threads on two cores), and not inside
-    a task that shares the cores with others (parallel.py gives those one BLAS thread).
+def two_threads(work, n: int, min_split: int = 2 * CHUNK):
+    """work(slice) over range(n), split in two threads when that is worth it (n >= min_split; ctypes LAPACK calls,
+    numpy's batched loops and einsum release the GIL: two threads on two cores): outside
+    parallel.py's tasks where BLAS may use more than one thread, and inside a task that has the
+    process's cores to itself (parallel.task_has_cores), never inside one that shares them with
+    others. Every caller's halves compute exactly what the whole would: the numbers do not
+    depend on the split.
 
     BLAS runs one thread meanwhile: the work is many small calls, and a threaded LAPACK call in
     each of two threads oversubscribes the cores (spd.py's loop ran 2.7 times slower so); even
@@ -315,7 +318,8 @@ def two_threads(work, n: int):
     from concurrent.futures import ThreadPoolExecutor
 
     from threadpoolctl import threadpool_limits
-    split = n >= 2 * CHUNK and blas_threads() > 1
+    from ..parallel import task_has_cores
+    split = n >= min_split and (blas_threads() > 1 or task_has_cores())
     with threadpool_limits(limits=1, user_api="blas"):
         if not split:
             work(slice(0, n))
