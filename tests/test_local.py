@@ -403,3 +403,22 @@ def test_wander_error_is_the_residuals_distance_from_the_held_end():
     r[15:] = 0.0  # frames after the gap: measured from r[15], the nearer end there
     assert np.isclose(L.wander_error(r, 8, 15), (4 * 4.0 + 0 * 9) / 13)
     assert L.wander_error(np.full((5, 3), np.nan), 1, 3) is None
+
+
+def test_column_medians_and_quantiles_are_numpys_to_the_bit():
+    """nanstats replaces numpy's per-column nanmedian/nanquantile loops in rigid_groups: the same
+    numbers, NaN and inf columns included."""
+    import warnings
+
+    from mocapfill.methods.nanstats import column_median, column_quantile
+    rng = np.random.default_rng(4)
+    for trial in range(300):
+        a = rng.normal(size=(int(rng.integers(1, 40)), int(rng.integers(1, 9)))) * 10.0 ** rng.uniform(-3, 3)
+        a[rng.random(a.shape) < rng.uniform(0, 0.9)] = np.nan
+        if trial % 5 == 0:
+            a[rng.random(a.shape) < 0.1] = np.inf
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN columns
+            assert np.array_equal(column_median(a), np.nanmedian(a, axis=0), equal_nan=True)
+            for q in (0.9, 0.95):
+                assert np.array_equal(column_quantile(a, q), np.nanquantile(a, q, axis=0), equal_nan=True)
