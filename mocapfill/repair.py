@@ -304,7 +304,7 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
     # a single-trial method (pmm, kalman, spline) sees each file whole, at its native rate
     processing = pipeline.Processing() if method.single_trial else options.processing
 
-    def fill(values):
+    def fill(values, method=method):
         # a joint method's fill, fitted at the internal rate, is made to meet the data at both
         # ends of each gap; the single-trial methods are written as published
         if use_cycles:
@@ -320,7 +320,8 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
     if options.validate:
         hidden = [validation_mask(r, np.random.default_rng([seed, 7, k])) for k, r in enumerate(recordings)]
         with progress.stage("validation fit"):
-            check = fill([np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)])
+            check = fill([np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)],
+                         method.for_validation())
         checks = [_validation(r, f, h) for r, f, h in zip(recordings, check.values, hidden)]
     return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
 

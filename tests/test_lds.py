@@ -126,6 +126,10 @@ def test_lds_repairs_a_real_trial_keeping_observed_values():
     assert np.array_equal(done.values[0][seen], damaged[seen]) and not np.isnan(done.values[0]).any()
     assert (done.sd[0][~seen] > 0).all() and (done.sd[0][seen] == 0).all()
     assert np.sqrt(np.mean((done.values[0] - rec.values)[~seen] ** 2)) < 20.0
+    # --validate fits lds without its checks (Method.for_validation): the same fills, another sd
+    quick = pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=10).for_validation(),
+                              np.random.default_rng(0), pipeline.Processing())
+    assert np.array_equal(quick.values[0], done.values[0]) and not np.allclose(quick.sd[0], done.sd[0])
 
 
 def test_the_sd_is_calibrated_on_cross_fitted_checks():

@@ -92,6 +92,12 @@ class Method:
     def _fit(self, Y: np.ndarray, rng: np.random.Generator, context: FitContext) -> Completion:  # pragma: no cover
         raise NotImplementedError
 
+    def for_validation(self) -> "Method":
+        """The method as `repair --validate` fits it a second time, only to score the fills of
+        hidden values: itself, unless it computes something besides its fills that the score
+        never reads (lds: the checks that calibrate its sd). Its fills must be the same."""
+        return self
+
     @classmethod
     def params(cls) -> dict[str, Any]:
         sig = inspect.signature(cls.__init__)

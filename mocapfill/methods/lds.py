@@ -362,6 +362,11 @@ class LDS(Method):
         self.chunk_frames = int(chunk_frames)
         self.calibrate = bool(calibrate)
 
+    def for_validation(self) -> "LDS":
+        # the checks calibrate the sd only (fill_trial): the fills, all that --validate scores, are
+        # the same without them, at about half the time
+        return LDS(self.state_dim, self.max_iter, self.tol, self.frame, self.chunk_frames, calibrate=False)
+
     def _fit(self, Y, rng, context):
         N, T, D = Y.shape
         mean, var = Y.copy(), np.zeros_like(Y)
