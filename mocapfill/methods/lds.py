@@ -138,24 +138,31 @@ def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float,
     groups = groups or MaskGroups.of(seen)
     mean, cov = post.mean, post.cov
     K = mean.shape[2]
-    second = cov + mean[..., :, None] * mean[..., None, :]              # E[x_t x_t^T] [T, B, K, K]
-    lag = post.cross.swapaxes(-1, -2) + mean[1:, :, :, None] * mean[:-1, :, None, :]  # E[x_(t+1) x_t^T]
+    n_rows = T * B
+    flat_mean = mean.reshape(n_rows, K)
+    second = (cov + mean[..., :, None] * mean[..., None, :]).reshape(n_rows, K * K)  # E[x_t x_t^T]
     m0 = mean[0].mean(axis=0)
     spread = mean[0] - m0
     V0 = _sym(cov[0].mean(axis=0) + spread.T @ spread / B) + 1e-9 * np.eye(K)
-    before = second[:-1].sum(axis=(0, 1))
-    lag_sum = lag.sum(axis=(0, 1))
+    before = second[:-B].sum(axis=0).reshape(K, K)                  # sum over t < T of E[x_t x_t^T]
+    after = second[B:].sum(axis=0).reshape(K, K)                    # over t > 1
+    # sum E[x_(t+1) x_t^T]: the lag-one covariances and the means' products (rows t + 1 and t
+    # of flat_mean are B apart)
+    lag_sum = post.cross.sum(axis=(0, 1)).T + flat_mean[B:].T @ flat_mean[:-B]
     A = np.linalg.solve(before.T, lag_sum.T).T                       # sum E[x_(t+1) x_t^T] (sum E[x_t x_t^T])^-1
-    Q = (second[1:].sum(axis=(0, 1)) - A @ lag_sum.T) / max(B * (T - 1), 1)
+    Q = (after - A @ lag_sum.T) / max(B * (T - 1), 1)
     Q = _sym(Q)
-    # each coordinate's [c_d, mu_d] over the frames where it is observed (the state padded with 1)
-    n_rows = T * B
-    aug = np.empty((n_rows, K + 1, K + 1))
-    aug[:, :K, :K], aug[:, :K, K] = second.reshape(n_rows, K, K), mean.reshape(n_rows, K)
-    aug[:, K, :K], aug[:, K, K] = mean.reshape(n_rows, K), 1.0
-    S = (groups.pattern.T @ aug.reshape(n_rows, -1))[groups.inverse].reshape(D, K + 1, K + 1)
+    # each coordinate's [c_d, mu_d] over the frames where it is observed (the state padded with
+    # 1): per group of coordinates, sums of [[E x x^T, E x], [E x^T, 1]] over its frames
+    pattern_t = groups.pattern.T
+    G = pattern_t.shape[0]
+    S_group = np.empty((G, K + 1, K + 1))
+    S_group[:, :K, :K] = (pattern_t @ second).reshape(G, K, K)
+    S_group[:, :K, K] = S_group[:, K, :K] = pattern_t @ flat_mean
+    S_group[:, K, K] = pattern_t.sum(axis=1)
+    S = S_group[groups.inverse]
     y0 = np.where(seen, Y, 0.0).reshape(n_rows, D)
-    u = np.concatenate([y0.T @ mean.reshape(n_rows, K), y0.sum(axis=0)[:, None]], axis=1)   # [D, K+1]
+    u = np.concatenate([y0.T @ flat_mean, y0.sum(axis=0)[:, None]], axis=1)   # [D, K+1]
     coef = np.linalg.solve(S + 1e-12 * np.eye(K + 1)[None], u[..., None])[..., 0]
     n = np.maximum(seen.reshape(n_rows, D).sum(axis=0), 1.0)
     r = ((y0 ** 2).sum(axis=0) - (coef * u).sum(axis=1)) / n
@@ -238,7 +245,10 @@ def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_i
 def predict(p: LDSParams, post: Posterior) -> tuple[np.ndarray, np.ndarray]:
     """The posterior mean [T, D] of every coordinate and its variance (C V_t C^T + r)."""
     mean = post.mean @ p.C.T + p.mu
-    variance = np.einsum("dk,tkl,dl->td", p.C, post.cov, p.C) + p.r[None, :]
+    variance = np.empty_like(mean)
+    for a in range(0, len(mean), 1000):  # c_d^T V_t c_d as products (einsum's loop took 0.7 s a call)
+        block = post.cov[a:a + 1000] @ p.C.T                      # [t, K, D]
+        variance[a:a + 1000] = (block * p.C.T).sum(axis=1) + p.r
     return mean, variance
 
 

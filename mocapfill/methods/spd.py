@@ -317,10 +317,9 @@ def two_threads(work, n: int, min_split: int = 2 * CHUNK):
     64 x 64: 0.13 s against 0.02 s) while OpenBLAS's idle workers still spun."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from threadpoolctl import threadpool_limits
     from ..parallel import task_has_cores
     split = n >= min_split and (blas_threads() > 1 or task_has_cores())
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _blas().limit(limits=1, user_api="blas"):
         if not split:
             work(slice(0, n))
             return
@@ -329,8 +328,16 @@ def two_threads(work, n: int, min_split: int = 2 * CHUNK):
 
 
 def blas_threads() -> int:
-    from threadpoolctl import threadpool_info
-    return max((lib.get("num_threads", 1) for lib in threadpool_info() if lib.get("user_api") == "blas"), default=1)
+    return max((lib.num_threads for lib in _blas().lib_controllers), default=1)
+
+
+@functools.lru_cache(maxsize=1)
+def _blas():
+    """The BLAS libraries loaded (numpy's and SciPy's, which this module imports), found once:
+    threadpoolctl's own functions search the process's libraries at every call, 3 ms each,
+    which was 2.8 s of a heavy-damage repair's 900 E steps."""
+    from threadpoolctl import ThreadpoolController
+    return ThreadpoolController().select(user_api="blas")
 
 
 def buffer(buffers: dict, name: str, shape: tuple) -> np.ndarray:
