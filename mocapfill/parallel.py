@@ -122,6 +122,26 @@ def map_tasks(func, tasks: list[tuple], jobs: int = 1, progress=None, on_result=
     return results
 
 
+def side_by_side(func, tasks: list[tuple]) -> list:
+    """[func(*t) for t in tasks] inside a task (for example the files of one --cycles group,
+    which are fitted together but filled one by one): in two processes when the running task
+    has the cores to itself (task_has_cores) and there are two or more, else one after another.
+    The numbers are the same either way: each worker runs as a task of --jobs does (one BLAS
+    thread, nothing split in threads), and what splits computes what it would whole. A task
+    that raises raises here."""
+    if len(tasks) < 2 or not task_has_cores():
+        return [func(*t) for t in tasks]
+    context = multiprocessing.get_context("spawn")
+    with _single_threaded_children(), concurrent.futures.ProcessPoolExecutor(2, mp_context=context) as pool:
+        return list(pool.map(_apply, [func] * len(tasks), tasks))
+
+
+def _apply(func, args):
+    from threadpoolctl import threadpool_limits
+    with threadpool_limits(limits=1):
+        return func(*args)
+
+
 def _on_dask(func, tasks, shared, scheduler, results, finished):
     try:
         from dask.distributed import Client, as_completed

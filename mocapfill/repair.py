@@ -335,7 +335,9 @@ def _fill_local_across(recordings, values, method, spans) -> pipeline.Filled:
     to_mm = pipeline.to_mm(recordings)
     mm = [v * to_mm for v in values]
     across, checks = repetitions.predictions(mm, spans, rates=[r.rate for r in recordings])
-    done = [method.fill_trial(v, across=(a, c)) for v, a, c in zip(mm, across, checks)]
+    # the files are filled one by one once the repetitions are predicted: in two processes when
+    # this task has the machine (the 12 gait trials: 136 s one after another)
+    done = parallel.side_by_side(_local_trial, [(method, v, a, c) for v, a, c in zip(mm, across, checks)])
     gaps, covered = sum(d.gaps for d in done), sum(d.covered for d in done)
     info = {"gaps": gaps, "covered": covered}
     if covered < gaps:
@@ -343,6 +345,10 @@ def _fill_local_across(recordings, values, method, spans) -> pipeline.Filled:
     filled = [np.where(np.isnan(v), d.values / to_mm, v) for v, d in zip(values, done)]
     sd = [np.where(np.isnan(v), d.sd / to_mm, 0.0) for v, d in zip(values, done)]
     return pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None)
+
+
+def _local_trial(method, values, across, checks):
+    return method.fill_trial(values, across=(across, checks))
 
 
 def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipeline.Filled:

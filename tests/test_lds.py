@@ -89,6 +89,24 @@ def test_em_never_lowers_the_likelihood_and_recovers_a_known_lds():
     assert err(fitted) < 1.15 * err(oracle), (err(fitted), err(oracle))
 
 
+def test_fits_side_by_side_are_the_fits_alone():
+    """run_em takes several trials' EM steps in one batched pass (fill_trial's fit and check
+    refits): each gets the numbers it gets alone, to the bit, whatever its iteration budget."""
+    rng = np.random.default_rng(5)
+    runs = []
+    for k in range(3):
+        Y = known_lds(rng, T=120)[1]
+        seen = rng.random(Y.shape) > 0.1 + 0.2 * k
+        runs.append((np.where(seen, Y, 0.0), seen))
+    budgets = [12, 5, 9]
+    together = lds.run_em([lds._EMRun(Y, s, 4, 1e-12, 2) for Y, s in runs], budgets)
+    for (Y, seen), budget, (params, post, trace) in zip(runs, budgets, together):
+        alone, alone_post, alone_trace = lds.fit_lds(Y, seen, 4, budget, 1e-12, chunks=2)
+        assert len(trace) == budget + 1 and trace == alone_trace
+        assert np.array_equal(params.C, alone.C) and np.array_equal(params.A, alone.A)
+        assert np.array_equal(post.mean, alone_post.mean) and np.array_equal(post.cov, alone_post.cov)
+
+
 def test_a_black_out_is_filled_from_the_dynamics():
     """Markers on circles (an exact LDS) lose every coordinate for half a second: the fill
     follows the circles, where the straight line across cuts through them."""

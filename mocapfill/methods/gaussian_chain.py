@@ -34,8 +34,10 @@ def _left(off, X):
 
 
 def _mv(M, x):
-    """M x for M [B, K, K], x [B, K] (matmul: einsum's overhead dominated these small products)."""
-    return (M @ x[..., None])[..., 0]
+    """M x for M [B, K, K], x [B, K], each row's sum in a fixed order: BLAS's matrix-vector
+    kernels sum in an order that depends on where the numbers lie in memory, so a chain smoothed
+    beside others (two threads, lds.run_em) got other last bits than alone."""
+    return (M * x[..., None, :]).sum(axis=-1)
 
 
 def _right(X, off):
@@ -53,19 +55,19 @@ def _forward(diag, offdiag, rhs):
     chol = np.empty_like(diag)  # Cholesky factors of S_t
     PJ = np.empty((max(T - 1, 0),) + diag.shape[1:])  # S_t^-1 J_(t,t+1)
     g = np.empty_like(rhs)
-    logdet = np.zeros(diag.shape[1])
     for t in range(T):
         if t:
             PJ[t - 1] = _right(P[t - 1], offdiag)
             S = diag[t] - _left(offdiag, PJ[t - 1])
-            g[t] = rhs[t] - _left(offdiag, _mv(P[t - 1], g[t - 1]))
+            # J_(t-1,t)^T S_(t-1)^-1 g_(t-1) = (S_(t-1)^-1 J_(t-1,t))^T g_(t-1): one product a step
+            g[t] = rhs[t] - _mv(PJ[t - 1].transpose(0, 2, 1), g[t - 1])
         else:
             S = diag[0]
             g[0] = rhs[0]
         S = 0.5 * (S + S.transpose(0, 2, 1))
         chol[t] = np.linalg.cholesky(S)
-        logdet += 2.0 * np.log(np.diagonal(chol[t], axis1=1, axis2=2)).sum(1)
         P[t] = np.linalg.inv(S)
+    logdet = 2.0 * np.log(np.diagonal(chol, axis1=2, axis2=3)).sum(axis=(0, 2))
     return P, chol, g, logdet, PJ
 
 
@@ -94,14 +96,15 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
         off = offdiag[part]
         P, _, g, logdet[part], PJ = _forward(diag[:, part], off, rhs[:, part])
         m, c = mean[:, part], cov[:, part]
-        m[T - 1] = _mv(P[T - 1], g[T - 1])
+        Pg = _mv(P.reshape(-1, K, K), g.reshape(-1, K)).reshape(g.shape)  # S_t^-1 g_t, every t at once
+        m[T - 1] = Pg[T - 1]
         c[T - 1] = P[T - 1]
         for t in range(T - 2, -1, -1):
-            m[t] = _mv(P[t], g[t] - _coupled(off, m[t + 1]))
-            G = -PJ[t]                               # the smoother gain -S_t^-1 J_(t,t+1)
-            C = G @ c[t + 1]                         # Cov(x_t, x_(t+1))
-            c[t] = P[t] + C @ G.transpose(0, 2, 1)
-            cross[t, part] = C if full_cross else np.einsum("bkk->bk", C)
+            # the smoother gain is -S_t^-1 J_(t,t+1) = -PJ[t]: the signs cancel in c[t]
+            m[t] = Pg[t] - _mv(PJ[t], m[t + 1])
+            C = PJ[t] @ c[t + 1]                     # -Cov(x_t, x_(t+1))
+            c[t] = P[t] + C @ PJ[t].transpose(0, 2, 1)
+            cross[t, part] = -C if full_cross else -np.einsum("bkk->bk", C)
 
     from .spd import two_threads
     two_threads(work, B, min_split=2 if K >= SPLIT_K else B + 1)

@@ -89,7 +89,10 @@ def _inv(M: np.ndarray) -> np.ndarray:
 
 def e_step(p: LDSParams, Y: np.ndarray, seen: np.ndarray) -> Posterior:
     """The posterior over the states given the observed entries of Y [T, D] (seen: bool)."""
-    post = e_step_batch(p, Y[:, None], seen[:, None])
+    return _single(e_step_batch(p, Y[:, None], seen[:, None]))
+
+
+def _single(post: Posterior) -> Posterior:
     return Posterior(post.mean[:, 0], post.cov[:, 0], post.cross[:, 0], post.loglik)
 
 
@@ -97,9 +100,35 @@ def e_step_batch(p: LDSParams, Y: np.ndarray, seen: np.ndarray, groups: MaskGrou
     """e_step for B independent sequences of one model, Y [T, B, D]: every array of the
     posterior gains the axis B after T, and the log-likelihood is their sum. `groups`:
     MaskGroups.of(seen), when the caller has it."""
+    return e_step_models([p], [Y], [seen], [groups or MaskGroups.of(seen)])[0]
+
+
+def e_step_models(models: list[LDSParams], Ys: list[np.ndarray], seens: list[np.ndarray],
+                  groups: list[MaskGroups]) -> list[Posterior]:
+    """e_step_batch for several models at once, each with its own sequences Y [T, B_m, D] (one
+    T): their chains are smoothed in one batched pass, B_1 + B_2 + ... wide, each model's the
+    same numbers as alone (every chain is computed on its own), in fewer Python-level steps."""
+    parts = [_information(*args) for args in zip(models, Ys, seens, groups)]
+    joined = [np.concatenate(arrays, axis=1 if k != 1 else 0) if len(parts) > 1 else arrays[0]
+              for k, arrays in enumerate(zip(*(part[:3] for part in parts)))]
+    mean, cov, cross, logdet = gaussian_chain.smooth(*joined, full_cross=True)
+    out, start = [], 0
+    for diag, _, rhs, constant in parts:
+        b = slice(start, start + diag.shape[1])
+        start = b.stop
+        # each model's arrays contiguous, as alone (sums over a strided view may take another order)
+        m, c, x = (np.ascontiguousarray(a[:, b]) if len(parts) > 1 else a for a in (mean, cov, cross))
+        loglik = constant + 0.5 * float((rhs * m).sum()) - 0.5 * float(logdet[b].sum())
+        out.append(Posterior(m, c, x, float(loglik)))
+    return out
+
+
+def _information(p: LDSParams, Y: np.ndarray, seen: np.ndarray, groups: MaskGroups):
+    """The chain of the posterior over the states of Y [T, B, D] in information form (the
+    blocks J_tt, the couplings J_(t,t+1) per sequence, h_t), and the terms of the log-likelihood
+    that do not need its solution."""
     T, B, D = Y.shape
     K = p.A.shape[0]
-    groups = groups or MaskGroups.of(seen)
     w = seen / p.r                                            # [T, B, D] o_t / r
     resid = np.where(seen, Y - p.mu, 0.0)
     # C^T diag(o_t / r) C, summed group by group
@@ -113,15 +142,14 @@ def e_step_batch(p: LDSParams, Y: np.ndarray, seen: np.ndarray, groups: MaskGrou
     diag[:-1] += AtQi @ p.A
     rhs = b.copy()
     rhs[0] += V0i @ p.m0
-    mean, cov, cross, logdet = gaussian_chain.smooth(diag, np.broadcast_to(-AtQi, (B, K, K)), rhs, full_cross=True)
     n_seen = seen.sum()
     quad = float((w * resid ** 2).sum())
     log_r = float((seen * np.log(p.r)).sum())
     _, logdet_V0 = np.linalg.slogdet(p.V0)
     _, logdet_Q = np.linalg.slogdet(p.Q)
-    loglik = (-0.5 * (quad + n_seen * LOG_2PI + log_r) - 0.5 * B * (p.m0 @ V0i @ p.m0 + logdet_V0)
-              - 0.5 * B * (T - 1) * logdet_Q + 0.5 * float((rhs * mean).sum()) - 0.5 * float(logdet.sum()))
-    return Posterior(mean, cov, cross, float(loglik))
+    constant = (-0.5 * (quad + n_seen * LOG_2PI + log_r) - 0.5 * B * (p.m0 @ V0i @ p.m0 + logdet_V0)
+                - 0.5 * B * (T - 1) * logdet_Q)
+    return diag, np.broadcast_to(-AtQi, (B, K, K)), rhs, constant
 
 
 def m_step(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float) -> LDSParams:
@@ -225,21 +253,69 @@ def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_i
     over a piece's length, `chunks` times fewer Python-level steps (gaussian_chain.py). The
     likelihood traced, which EM never lowers, is that model's; the posterior returned is the
     whole trial's, one chain, under the learned parameters."""
-    floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
-    params = initial(Y, seen, state_dim, floor)
-    chunks = max(1, min(int(chunks), len(Y) // 2))
-    Yc, sc = chunked(Y, seen, chunks)
-    groups = MaskGroups.of(sc)
-    post = e_step_batch(params, Yc, sc, groups)
-    trace = [post.loglik]
-    for it in range(max_iter):
-        progress.step("lds EM iteration", it + 1, max_iter)
-        params = m_step_batch(Yc, sc, post, floor, groups)
-        post = e_step_batch(params, Yc, sc, groups)
-        trace.append(post.loglik)
-        if abs(trace[-1] - trace[-2]) <= tol * abs(trace[-2]):
-            break
-    return params, e_step(params, Y, seen), trace
+    return run_em([_EMRun(Y, seen, state_dim, tol, chunks)], [max_iter])[0]
+
+
+# run_em runs models side by side while their chains' blocks (frames x sequences x K^2
+# numbers, several arrays of it at once) stay within this; beyond, one after another
+LOCKSTEP_ELEMENTS = 4_000_000
+
+
+def run_em(runs: list["_EMRun"], max_iters: list[int], finish=None) -> list:
+    """The EM of each run (at most its max_iters iterations), the runs side by side: each
+    iteration's E steps in one batched pass (e_step_models) while their blocks fit
+    LOCKSTEP_ELEMENTS, else in turn. A short trial's E step is mostly Python-level steps, which
+    the runs then share: a 222-frame gait trial's fit and its four check refits took 6.4 s one
+    after another and 4.2 s so. Returns (parameters, whole-trial posterior, trace) per run, or
+    what finish(index, those three) makes of them as each batch ends (so that a long trial's
+    posteriors, [T, K, K] each, are not all held at once)."""
+    if len({len(f.Y) for f in runs}) > 1:
+        raise ValueError("run_em: the trials must have one length")
+    size = max((f.Yc.shape[0] * f.Yc.shape[1] * f.params.A.shape[0] ** 2 for f in runs), default=1)
+    per_batch = max(1, LOCKSTEP_ELEMENTS // max(size, 1))
+    for first in range(0, len(runs), per_batch):
+        batch, budgets = runs[first:first + per_batch], max_iters[first:first + per_batch]
+        _posteriors(batch)
+        for it in range(max(budgets, default=0)):
+            running = [f for f, budget in zip(batch, budgets) if not f.done and it < budget]
+            if not running:
+                break
+            progress.step("lds EM iteration", it + 1, max(budgets))
+            for f in running:
+                f.params = m_step_batch(f.Yc, f.sc, f.post, f.floor, f.groups)
+            _posteriors(running)
+        whole = e_step_models([f.params for f in batch], [f.Y[:, None] for f in batch],
+                              [f.seen[:, None] for f in batch], [MaskGroups.of(f.seen[:, None]) for f in batch])
+        for k, (f, post) in enumerate(zip(batch, whole), first):
+            f.post = None
+            f.result = (f.params, _single(post), f.trace)
+            if finish is not None:
+                f.result = finish(k, *f.result)
+    return [f.result for f in runs]
+
+
+class _EMRun:
+    """One trial's EM in run_em: its data in pieces, parameters, posterior and trace."""
+
+    def __init__(self, Y, seen, state_dim, tol, chunks):
+        self.Y, self.seen, self.tol = Y, seen, tol
+        self.floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
+        self.params = initial(Y, seen, state_dim, self.floor)
+        self.Yc, self.sc = chunked(Y, seen, max(1, min(int(chunks), len(Y) // 2)))
+        self.groups = MaskGroups.of(self.sc)
+        self.trace, self.done, self.post, self.result = [], False, None, None
+
+    def took(self, post: Posterior):
+        self.post = post
+        self.trace.append(post.loglik)
+        if len(self.trace) > 1 and abs(self.trace[-1] - self.trace[-2]) <= self.tol * abs(self.trace[-2]):
+            self.done = True
+
+
+def _posteriors(runs: list[_EMRun]):
+    for f, post in zip(runs, e_step_models([f.params for f in runs], [f.Yc for f in runs],
+                                           [f.sc for f in runs], [f.groups for f in runs])):
+        f.took(post)
 
 
 def predict(p: LDSParams, post: Posterior) -> tuple[np.ndarray, np.ndarray]:
@@ -281,8 +357,6 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
     centre = np.where(seen, X, 0.0).sum(axis=0) / np.maximum(count, 1)
     scale = float(np.std(X[seen])) or 1.0
     Z = np.where(seen, (X - centre) / scale, 0.0)
-    chunks = min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1
-    params, post, lik = fit_lds(Z, seen, state_dim, max_iter, tol, chunks=max(chunks, 1))
 
     def to_data(z_mean, z_var):
         z_mean = z_mean.copy()
@@ -292,27 +366,35 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
             X_fill, X_var = body.to_lab(X_fill), body.variance_to_lab(X_var)
         return X_fill * unit, X_var * unit ** 2
 
+    chunks = min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1
+    main = _EMRun(Z, seen, state_dim, tol, max(chunks, 1))
+    if checks:
+        # the checks' refits (below) in step with the fit: the same numbers, fewer Python-level steps
+        K = main.params.A.shape[0]
+        group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
+        fold = (np.arange(T)[:, None] // typical_gap(seen) + group[None, :]) % FOLDS
+        hides = [fold == k for k in range(FOLDS)]
+        # parameters learned without the fold: under the full fit's own parameters the hidden
+        # entries were predicted by a model that had seen them (85_02's 810 frames: a check
+        # RMSE of 9.9 mm against a true 83 in the real gaps)
+        refits = [_EMRun(np.where(seen & ~hide, Z, 0.0), seen & ~hide, K, tol, max(chunks, 1)) for hide in hides]
+        # each refit's whole-trial posterior becomes its predictions as soon as it is done
+        (params, post, lik), *refitted = run_em([main] + refits, [max_iter] + [REFIT_ITER] * FOLDS,
+                                                finish=lambda k, p, q, trace: (p, q, trace) if k == 0
+                                                else to_data(*predict(p, q)))
+    else:
+        (params, post, lik), = run_em([main], [max_iter])
+
     values, variance = to_data(*predict(params, post))
     out = TrialFit(values, variance, params, lik)
     if checks:
         out.checks = np.full((T, D), np.nan)
-        group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
-        block = typical_gap(seen)
-        fold = (np.arange(T)[:, None] // block + group[None, :]) % FOLDS
-        K = params.A.shape[0]
         z_scores = []
         # the sd is for the fills, so it is calibrated on the checks of the coordinates that have
         # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
         # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
         calibrated = (~seen).any(axis=0)
-        for k in range(FOLDS):
-            hide = fold == k
-            kept = seen & ~hide
-            # parameters learned without the fold: under the full fit's own parameters the hidden
-            # entries were predicted by a model that had seen them (85_02's 810 frames: a check
-            # RMSE of 9.9 mm against a true 83 in the real gaps)
-            refit, refit_post, _ = fit_lds(np.where(kept, Z, 0.0), kept, K, REFIT_ITER, tol, chunks=max(chunks, 1))
-            guess, guess_var = to_data(*predict(refit, refit_post))  # (fit_lds's whole-trial posterior)
+        for hide, (guess, guess_var) in zip(hides, refitted):
             out.checks[hide & seen] = guess[hide & seen]
             z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen & calibrated])
         # the model's own variance is too small where the motion is not a linear system (its
