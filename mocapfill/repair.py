@@ -310,45 +310,61 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
         if use_cycles:
             return _fill_cycles(recordings, values, method, seed, processing, spans)
         if across:
-            return _fill_local_across(recordings, values, method, spans)
+            return _fill_local_across(recordings, [values], method, spans)[0]
         return pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
                                  meet_data=not method.single_trial)
 
-    with progress.stage("fill"):
-        filled = fill([r.values for r in recordings])
     checks = [None] * len(recordings)
     if options.validate:
         hidden = [validation_mask(r, np.random.default_rng([seed, 7, k])) for k, r in enumerate(recordings)]
-        with progress.stage("validation fit"):
-            check = fill([np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)],
-                         method.for_validation())
+        held_out = [np.where(h, np.nan, r.values) for r, h in zip(recordings, hidden)]
+    if across and options.validate:
+        # the fill and the validation fit side by side: each file's two LDS fits (under heavy
+        # damage) share their E steps (lds.fill_trials), with the numbers of one after the other
+        with progress.stage("fill and validation fit"):
+            filled, check = _fill_local_across(recordings, [[r.values for r in recordings], held_out], method, spans)
+    else:
+        with progress.stage("fill"):
+            filled = fill([r.values for r in recordings])
+        if options.validate:
+            with progress.stage("validation fit"):
+                check = fill(held_out, method.for_validation())
+    if options.validate:
         checks = [_validation(r, f, h) for r, f, h in zip(recordings, check.values, hidden)]
     return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
 
 
-def _fill_local_across(recordings, values, method, spans) -> pipeline.Filled:
+def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.Filled]:
     """`local` with a third predictor: every cycle of the group's files predicted from the other
     cycles (methods/repetitions.py), weighted against the rigid and PCA fills by the same
     pretend-gap errors. Frames outside every cycle get the two usual predictors. Fitted in mm,
-    like every method (pipeline.complete)."""
+    like every method (pipeline.complete). One Filled per set of values (each the group's files:
+    the data, and with --validate its copy with values held out), fitted each on its own."""
     from .methods import Completion, repetitions
     to_mm = pipeline.to_mm(recordings)
-    mm = [v * to_mm for v in values]
-    across, checks = repetitions.predictions(mm, spans, rates=[r.rate for r in recordings])
+    mm = [[v * to_mm for v in values] for values in value_sets]
+    predicted = [repetitions.predictions(files, spans, rates=[r.rate for r in recordings]) for files in mm]
     # the files are filled one by one once the repetitions are predicted: in two processes when
-    # this task has the machine (the 12 gait trials: 136 s one after another)
-    done = parallel.side_by_side(_local_trial, [(method, v, a, c) for v, a, c in zip(mm, across, checks)])
-    gaps, covered = sum(d.gaps for d in done), sum(d.covered for d in done)
-    info = {"gaps": gaps, "covered": covered}
-    if covered < gaps:
-        info["unfilled"] = f"local filled {covered} of {gaps} gaps"
-    filled = [np.where(np.isnan(v), d.values / to_mm, v) for v, d in zip(values, done)]
-    sd = [np.where(np.isnan(v), d.sd / to_mm, 0.0) for v, d in zip(values, done)]
-    return pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None)
+    # this task has the machine (the 12 gait trials: 136 s one after another), each file's sets
+    # together (local.fill_trials)
+    tasks = [(method, [files[k] for files in mm], [(p[0][k], p[1][k]) for p in predicted])
+             for k in range(len(recordings))]
+    per_file = parallel.side_by_side(_local_trials, tasks)
+    out = []
+    for s, values in enumerate(value_sets):
+        done = [fills[s] for fills in per_file]
+        gaps, covered = sum(d.gaps for d in done), sum(d.covered for d in done)
+        info = {"gaps": gaps, "covered": covered}
+        if covered < gaps:
+            info["unfilled"] = f"local filled {covered} of {gaps} gaps"
+        filled = [np.where(np.isnan(v), d.values / to_mm, v) for v, d in zip(values, done)]
+        sd = [np.where(np.isnan(v), d.sd / to_mm, 0.0) for v, d in zip(values, done)]
+        out.append(pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None))
+    return out
 
 
-def _local_trial(method, values, across, checks):
-    return method.fill_trial(values, across=(across, checks))
+def _local_trials(method, values, acrosses):
+    return method.fill_trials(values, acrosses)
 
 
 def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipeline.Filled:

@@ -422,3 +422,25 @@ def test_column_medians_and_quantiles_are_numpys_to_the_bit():
             assert np.array_equal(column_median(a), np.nanmedian(a, axis=0), equal_nan=True)
             for q in (0.9, 0.95):
                 assert np.array_equal(column_quantile(a, q), np.nanquantile(a, q, axis=0), equal_nan=True)
+
+
+def test_trials_filled_together_are_filled_as_alone():
+    """Under heavy damage `local` fits each trial's LDS; fill_trials runs the fits of several
+    trials side by side (a benchmark's clips, a file and its --validate copy): each trial gets the
+    fill it gets alone, to the bit."""
+    truth = formats.read(fixture("cmu_85_02_200.c3d")).values
+    T, M = len(truth), truth.shape[1] // 3
+    trials = []
+    for offset in (0, 13):  # every marker losing 20-frame runs, staggered: heavily damaged
+        X = truth.copy().reshape(T, M, 3)
+        for m in range(M):
+            for start in range(offset + 3 * (m % 10), T - 20, 40):
+                X[start:start + 20, m] = np.nan
+        trials.append(X.reshape(T, -1))
+    method = L.Local()
+    assert all(L.heavily_damaged(X) for X in trials)
+    together = method.fill_trials(trials)
+    for X, fill in zip(trials, together):
+        alone = method.fill_trial(X)
+        assert np.array_equal(fill.values, alone.values, equal_nan=True)
+        assert np.array_equal(fill.sd, alone.sd, equal_nan=True)

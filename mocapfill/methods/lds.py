@@ -265,12 +265,12 @@ def run_em(runs: list["_EMRun"], max_iters: list[int], finish=None) -> list:
     """The EM of each run (at most its max_iters iterations), the runs side by side: each
     iteration's E steps in one batched pass (e_step_models) while their blocks fit
     LOCKSTEP_ELEMENTS, else in turn. A short trial's E step is mostly Python-level steps, which
-    the runs then share: a 222-frame gait trial's fit and its four check refits took 6.4 s one
-    after another and 4.2 s so. Returns (parameters, whole-trial posterior, trace) per run, or
+    the runs then share: a 222-frame gait trial's fit and its four check refits took 4.3 s one
+    after another and 3.2 s so. Returns (parameters, whole-trial posterior, trace) per run, or
     what finish(index, those three) makes of them as each batch ends (so that a long trial's
     posteriors, [T, K, K] each, are not all held at once)."""
-    if len({len(f.Y) for f in runs}) > 1:
-        raise ValueError("run_em: the trials must have one length")
+    if len({(len(f.Y), f.params.A.shape[0]) for f in runs}) > 1:
+        raise ValueError("run_em: the trials must have one length and one state dimension")
     size = max((f.Yc.shape[0] * f.Yc.shape[1] * f.params.A.shape[0] ** 2 for f in runs), default=1)
     per_batch = max(1, LOCKSTEP_ELEMENTS // max(size, 1))
     for first in range(0, len(runs), per_batch):
@@ -342,69 +342,107 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
                frame: str = "body", chunk_frames: int = 240, checks: bool = False) -> TrialFit:
     """The LDS of one trial [T, D] (data units, NaN where missing; markers as XYZ columns when
     `frame` is "body"), fitted by EM on its observed entries. With `checks`, every observed entry
-    is also predicted with it hidden: FOLDS more E steps under the fitted parameters, each hiding
-    one of FOLDS complementary folds (blocks of the trial's typical gap length, typical_gap, shifted from one
-    marker to the next, so that at every frame a quarter of the markers are hidden), each with parameters refitted
-    without it (REFIT_ITER iterations), which is how `local`
-    scores this predictor on its pretend gaps like the PCA's (local.py)."""
-    T, D = data.shape
-    seen = ~np.isnan(data)
-    # the frame is estimated on data of unit size, so that it scales with the data
-    unit = float(np.std(data[seen])) or 1.0
-    body = bodyframe.estimate(data / unit, smooth=1) if frame == "body" and D % 3 == 0 else None
-    X = body.to_body(data / unit) if body is not None else data / unit
-    count = seen.sum(axis=0)
-    centre = np.where(seen, X, 0.0).sum(axis=0) / np.maximum(count, 1)
-    scale = float(np.std(X[seen])) or 1.0
-    Z = np.where(seen, (X - centre) / scale, 0.0)
+    is also predicted with it hidden: FOLDS complementary folds (blocks of the trial's typical gap
+    length, typical_gap, shifted from one marker to the next, so that at every frame a quarter of
+    the markers are hidden), each predicted by parameters refitted without it (REFIT_ITER
+    iterations), which is how `local` scores this predictor on its pretend gaps like the PCA's
+    (local.py)."""
+    return fill_trials([data], state_dim, max_iter, tol, frame, chunk_frames, checks)[0]
 
-    def to_data(z_mean, z_var):
+
+def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
+                frame: str = "body", chunk_frames: int = 240, checks: bool = False) -> list[TrialFit]:
+    """fill_trial of several trials, each its own model: the EMs of trials of one length (and of
+    each trial's check refits) run side by side (run_em), with the same numbers as one by one.
+    What gains: short trials, whose E steps are mostly Python-level steps (the 70-frame clips of
+    a benchmark; a file and its --validate copy)."""
+    prepared = [_Prepared(data, frame, chunk_frames) for data in datas]
+    runs, budgets, owners = [], [], []  # owners: (trial, None for its fit or the fold's hide mask)
+    for k, trial in enumerate(prepared):
+        main = _EMRun(trial.Z, trial.seen, state_dim, tol, trial.chunks)
+        runs.append(main), budgets.append(max_iter), owners.append((k, None))
+        if checks:
+            K, T, D = main.params.A.shape[0], *trial.seen.shape
+            group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
+            fold = (np.arange(T)[:, None] // typical_gap(trial.seen) + group[None, :]) % FOLDS
+            for f in range(FOLDS):
+                # parameters learned without the fold: under the full fit's own parameters the
+                # hidden entries were predicted by a model that had seen them (85_02's 810
+                # frames: a check RMSE of 9.9 mm against a true 83 in the real gaps)
+                hide = fold == f
+                kept = trial.seen & ~hide
+                runs.append(_EMRun(np.where(kept, trial.Z, 0.0), kept, K, tol, trial.chunks))
+                budgets.append(REFIT_ITER), owners.append((k, hide))
+    results = [None] * len(runs)
+    shape = [(len(r.Y), r.params.A.shape[0]) for r in runs]  # run_em's chains: one length, one K
+    for key in sorted(set(shape)):
+        mine = [i for i, k in enumerate(shape) if k == key]
+
+        def finish(j, params, post, trace, mine=mine):
+            # each run's whole-trial posterior becomes predictions in data units as soon as it is
+            # done (a long trial's posteriors are [T, K, K] each)
+            k, hide = owners[mine[j]]
+            return params, prepared[k].to_data(*predict(params, post)), trace
+        for i, out in zip(mine, run_em([runs[i] for i in mine], [budgets[i] for i in mine], finish=finish)):
+            results[i] = out
+    fits = []
+    for k, trial in enumerate(prepared):
+        (params, (values, variance), lik), = [out for out, (owner, hide) in zip(results, owners)
+                                              if owner == k and hide is None]
+        fit = TrialFit(values, variance, params, lik)
+        if checks:
+            _calibrate(fit, trial, [(hide, out[1]) for out, (owner, hide) in zip(results, owners)
+                                    if owner == k and hide is not None])
+        fits.append(fit)
+    return fits
+
+
+class _Prepared:
+    """A trial as fill_trials fits it: in the body's frame (estimated on data of unit size, so
+    that it scales with the data), centred and scaled; to_data maps predictions back."""
+
+    def __init__(self, data: np.ndarray, frame: str, chunk_frames: int):
+        T, D = data.shape
+        self.data = data
+        self.seen = seen = ~np.isnan(data)
+        self.unit = float(np.std(data[seen])) or 1.0
+        self.body = bodyframe.estimate(data / self.unit, smooth=1) if frame == "body" and D % 3 == 0 else None
+        X = self.body.to_body(data / self.unit) if self.body is not None else data / self.unit
+        self.count = seen.sum(axis=0)
+        self.centre = np.where(seen, X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
+        self.scale = float(np.std(X[seen])) or 1.0
+        self.Z = np.where(seen, (X - self.centre) / self.scale, 0.0)
+        self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
+
+    def to_data(self, z_mean, z_var):
         z_mean = z_mean.copy()
-        z_mean[:, count == 0] = np.nan  # a coordinate never seen in the trial has nothing to fill from
-        X_fill, X_var = z_mean * scale + centre, z_var * scale ** 2
-        if body is not None:
-            X_fill, X_var = body.to_lab(X_fill), body.variance_to_lab(X_var)
-        return X_fill * unit, X_var * unit ** 2
+        z_mean[:, self.count == 0] = np.nan  # a coordinate never seen in the trial has nothing to fill from
+        X_fill, X_var = z_mean * self.scale + self.centre, z_var * self.scale ** 2
+        if self.body is not None:
+            X_fill, X_var = self.body.to_lab(X_fill), self.body.variance_to_lab(X_var)
+        return X_fill * self.unit, X_var * self.unit ** 2
 
-    chunks = min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1
-    main = _EMRun(Z, seen, state_dim, tol, max(chunks, 1))
-    if checks:
-        # the checks' refits (below) in step with the fit: the same numbers, fewer Python-level steps
-        K = main.params.A.shape[0]
-        group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
-        fold = (np.arange(T)[:, None] // typical_gap(seen) + group[None, :]) % FOLDS
-        hides = [fold == k for k in range(FOLDS)]
-        # parameters learned without the fold: under the full fit's own parameters the hidden
-        # entries were predicted by a model that had seen them (85_02's 810 frames: a check
-        # RMSE of 9.9 mm against a true 83 in the real gaps)
-        refits = [_EMRun(np.where(seen & ~hide, Z, 0.0), seen & ~hide, K, tol, max(chunks, 1)) for hide in hides]
-        # each refit's whole-trial posterior becomes its predictions as soon as it is done
-        (params, post, lik), *refitted = run_em([main] + refits, [max_iter] + [REFIT_ITER] * FOLDS,
-                                                finish=lambda k, p, q, trace: (p, q, trace) if k == 0
-                                                else to_data(*predict(p, q)))
-    else:
-        (params, post, lik), = run_em([main], [max_iter])
 
-    values, variance = to_data(*predict(params, post))
-    out = TrialFit(values, variance, params, lik)
-    if checks:
-        out.checks = np.full((T, D), np.nan)
-        z_scores = []
-        # the sd is for the fills, so it is calibrated on the checks of the coordinates that have
-        # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
-        # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
-        calibrated = (~seen).any(axis=0)
-        for hide, (guess, guess_var) in zip(hides, refitted):
-            out.checks[hide & seen] = guess[hide & seen]
-            z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen & calibrated])
-        # the model's own variance is too small where the motion is not a linear system (its
-        # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
-        # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
-        # 95 % quantile overshot: 98.5-99.4 % held, the refits having a quarter less data)
-        z = np.abs(np.concatenate(z_scores))
-        z = z[np.isfinite(z)]
-        out.sd_scale = max(1.0, float(np.median(z)) / 0.674) if z.size else 1.0
-    return out
+def _calibrate(fit: TrialFit, trial: _Prepared, folds: list):
+    """fit.checks from the folds' refitted predictions [(hide, (guess, guess_var))], and the sd
+    scale they give."""
+    data, seen = trial.data, trial.seen
+    fit.checks = np.full(data.shape, np.nan)
+    z_scores = []
+    # the sd is for the fills, so it is calibrated on the checks of the coordinates that have
+    # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
+    # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
+    calibrated = (~seen).any(axis=0)
+    for hide, (guess, guess_var) in folds:
+        fit.checks[hide & seen] = guess[hide & seen]
+        z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen & calibrated])
+    # the model's own variance is too small where the motion is not a linear system (its
+    # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
+    # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
+    # 95 % quantile overshot: 98.5-99.4 % held, the refits having a quarter less data)
+    z = np.abs(np.concatenate(z_scores))
+    z = z[np.isfinite(z)]
+    fit.sd_scale = max(1.0, float(np.median(z)) / 0.674) if z.size else 1.0
 
 
 FOLDS = 4        # each check hides a quarter of the observed entries, in gap-sized blocks

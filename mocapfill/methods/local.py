@@ -918,8 +918,7 @@ class Local(Method):
         var = np.zeros_like(Y)
         gaps = covered = 0
         s = context.units_per_value
-        for n in range(len(Y)):
-            result = self.fill_trial(context.to_data(Y[n]))
+        for n, result in enumerate(self.fill_trials([context.to_data(Y[n]) for n in range(len(Y))])):
             mean[n] = context.from_data(result.values)
             var[n] = np.where(np.isnan(result.sd), np.nan, (result.sd / s) ** 2)
             gaps, covered = gaps + result.gaps, covered + result.covered
@@ -933,20 +932,28 @@ class Local(Method):
         """local_fill of one marker trial (data units) with this method's settings; `across`:
         predictions from other repetitions (see local_fill). Under heavy damage (or with
         dynamics="on") the trial's LDS is fitted first and given as the `dynamics` predictor."""
-        dynamics = None
-        heavy = heavily_damaged(X)
-        if self.dynamics == "on" or (self.dynamics == "auto" and heavy):
-            from .lds import fill_trial as lds_fill
-            fit = lds_fill(X, checks=True)
-            dynamics = (fit.values, fit.checks)
-        # pooling a marker's pretend-gap errors over its gaps assumes a predictor is the same in
-        # each; under heavy damage each gap has its own few neighbours seen through it, and the
-        # pooled scores (mostly short gaps') flattered the rigid frames of long ones: HDM_mm, every
-        # marker losing half its frames, 30.3 mm pooled against 16.0 scored gap by gap
-        weighting = self.weighting if self.weighting != "auto" else "gap" if heavy else "marker"
-        return local_fill(X, self.neighbours, self.power, self.reach, self.pca, weighting,
-                          factors=self.factors, template=self.template, shape=self.shape, across=across,
-                          dynamics=dynamics)
+        return self.fill_trials([X], [across])[0]
+
+    def fill_trials(self, Xs: list[np.ndarray], acrosses: list | None = None) -> list[LocalFill]:
+        """fill_trial of each trial, their LDS fits side by side (lds.fill_trials: the same
+        numbers as one by one, in fewer Python-level steps for short trials of one length)."""
+        from .lds import fill_trials as lds_fill_trials
+        acrosses = acrosses or [None] * len(Xs)
+        heavy = [heavily_damaged(X) for X in Xs]
+        wanted = [self.dynamics == "on" or (self.dynamics == "auto" and h) for h in heavy]
+        fits = iter(lds_fill_trials([X for X, w in zip(Xs, wanted) if w], checks=True) if any(wanted) else [])
+        out = []
+        for X, across, h, w in zip(Xs, acrosses, heavy, wanted):
+            fit = next(fits) if w else None
+            # pooling a marker's pretend-gap errors over its gaps assumes a predictor is the same in
+            # each; under heavy damage each gap has its own few neighbours seen through it, and the
+            # pooled scores (mostly short gaps') flattered the rigid frames of long ones: HDM_mm, every
+            # marker losing half its frames, 30.3 mm pooled against 16.0 scored gap by gap
+            weighting = self.weighting if self.weighting != "auto" else "gap" if h else "marker"
+            out.append(local_fill(X, self.neighbours, self.power, self.reach, self.pca, weighting,
+                                  factors=self.factors, template=self.template, shape=self.shape, across=across,
+                                  dynamics=None if fit is None else (fit.values, fit.checks)))
+        return out
 
 
 # of the marker-frames: with every marker losing a tenth of its frames (HDM_bd) the dynamics
