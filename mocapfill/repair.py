@@ -347,9 +347,8 @@ def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.F
     # the files are filled one by one once the repetitions are predicted: in two processes when
     # this task has the machine (the 12 gait trials: 136 s one after another), each file's sets
     # together (local.fill_trials)
-    tasks = [(method, [files[k] for files in mm], [(p[0][k], p[1][k]) for p in predicted])
-             for k in range(len(recordings))]
-    per_file = parallel.side_by_side(_local_trials, tasks)
+    tasks = [([files[k] for files in mm], [(p[0][k], p[1][k]) for p in predicted]) for k in range(len(recordings))]
+    per_file = parallel.side_by_side(method.fill_trials, tasks)
     out = []
     for s, values in enumerate(value_sets):
         done = [fills[s] for fills in per_file]
@@ -361,10 +360,6 @@ def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.F
         sd = [np.where(np.isnan(v), d.sd / to_mm, 0.0) for v, d in zip(values, done)]
         out.append(pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None))
     return out
-
-
-def _local_trials(method, values, acrosses):
-    return method.fill_trials(values, acrosses)
 
 
 def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipeline.Filled:

@@ -109,9 +109,13 @@ def e_step_models(models: list[LDSParams], Ys: list[np.ndarray], seens: list[np.
     T): their chains are smoothed in one batched pass, B_1 + B_2 + ... wide, each model's the
     same numbers as alone (every chain is computed on its own), in fewer Python-level steps."""
     parts = [_information(*args) for args in zip(models, Ys, seens, groups)]
-    joined = [np.concatenate(arrays, axis=1 if k != 1 else 0) if len(parts) > 1 else arrays[0]
-              for k, arrays in enumerate(zip(*(part[:3] for part in parts)))]
-    mean, cov, cross, logdet = gaussian_chain.smooth(*joined, full_cross=True)
+    if len(parts) == 1:
+        diag, off, rhs, _ = parts[0]
+    else:  # the sequences' axis: 1 of the blocks and h, 0 of the couplings
+        diag = np.concatenate([part[0] for part in parts], axis=1)
+        off = np.concatenate([part[1] for part in parts], axis=0)
+        rhs = np.concatenate([part[2] for part in parts], axis=1)
+    mean, cov, cross, logdet = gaussian_chain.smooth(diag, off, rhs, full_cross=True)
     out, start = [], 0
     for diag, _, rhs, constant in parts:
         b = slice(start, start + diag.shape[1])
@@ -357,10 +361,13 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     What gains: short trials, whose E steps are mostly Python-level steps (the 70-frame clips of
     a benchmark; a file and its --validate copy)."""
     prepared = [_Prepared(data, frame, chunk_frames) for data in datas]
-    runs, budgets, owners = [], [], []  # owners: (trial, None for its fit or the fold's hide mask)
+    runs, budgets, owner = [], [], []  # owner: each run's trial
+    mains = []                         # per trial: the index of its fit's run
+    folds = [[] for _ in prepared]     # per trial: (index of the refit's run, the entries it hides)
     for k, trial in enumerate(prepared):
         main = _EMRun(trial.Z, trial.seen, state_dim, tol, trial.chunks)
-        runs.append(main), budgets.append(max_iter), owners.append((k, None))
+        mains.append(len(runs))
+        runs.append(main), budgets.append(max_iter), owner.append(k)
         if checks:
             K, T, D = main.params.A.shape[0], *trial.seen.shape
             group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
@@ -371,8 +378,9 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
                 # frames: a check RMSE of 9.9 mm against a true 83 in the real gaps)
                 hide = fold == f
                 kept = trial.seen & ~hide
+                folds[k].append((len(runs), hide))
                 runs.append(_EMRun(np.where(kept, trial.Z, 0.0), kept, K, tol, trial.chunks))
-                budgets.append(REFIT_ITER), owners.append((k, hide))
+                budgets.append(REFIT_ITER), owner.append(k)
     results = [None] * len(runs)
     shape = [(len(r.Y), r.params.A.shape[0]) for r in runs]  # run_em's chains: one length, one K
     for key in sorted(set(shape)):
@@ -381,18 +389,15 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
         def finish(j, params, post, trace, mine=mine):
             # each run's whole-trial posterior becomes predictions in data units as soon as it is
             # done (a long trial's posteriors are [T, K, K] each)
-            k, hide = owners[mine[j]]
-            return params, prepared[k].to_data(*predict(params, post)), trace
+            return params, prepared[owner[mine[j]]].to_data(*predict(params, post)), trace
         for i, out in zip(mine, run_em([runs[i] for i in mine], [budgets[i] for i in mine], finish=finish)):
             results[i] = out
     fits = []
     for k, trial in enumerate(prepared):
-        (params, (values, variance), lik), = [out for out, (owner, hide) in zip(results, owners)
-                                              if owner == k and hide is None]
+        params, (values, variance), lik = results[mains[k]]
         fit = TrialFit(values, variance, params, lik)
         if checks:
-            _calibrate(fit, trial, [(hide, out[1]) for out, (owner, hide) in zip(results, owners)
-                                    if owner == k and hide is not None])
+            _calibrate(fit, trial, [(hide, results[i][1]) for i, hide in folds[k]])
         fits.append(fit)
     return fits
 
