@@ -199,7 +199,8 @@ def complete_kind(recordings: list[Recording], values: list[np.ndarray], method:
              100 * np.isnan(seqs.Y).mean())
     factor = to_mm(recordings)
     context = methods.FitContext(units_per_value=seqs.scale * factor, offset=seqs.mean * factor,
-                                 kind=recordings[0].kind)
+                                 kind=recordings[0].kind,
+                                 sequence_frames=np.array([p.length for p in seqs.pieces], dtype=float))
     completion = method.fit(seqs.Y, rng, context)
     back, variance = seqs.to_frames(completion.mean, completion.variance)
     if frames is not None:  # back to the lab: the same centre and heading, so exactly inverse

@@ -54,19 +54,20 @@ def sparse_model_data(seed=2, N=20, T=30, D=6, K=4, on=0.6, noise=0.05):
 @pytest.mark.parametrize("name", ["ssgp", "ibpgp"])
 def test_spike_and_slab_recovery_and_pruning(name):
     """4 sparse factors in 8, half the entries hidden: with the defaults the fill is at the noise
-    level and far below svt, and at least the 3 surplus factors are switched off everywhere;
+    level and far below svt (either stop), and at least the 3 surplus factors are switched off everywhere;
     run to convergence from open gates without the warm-up, the gates keep exactly 4 (the
     warm-up leaves a split fifth factor that is absorbed only slowly)."""
     clean, Y, rng = sparse_model_data()
     hidden = rng.random(Y.shape) < 0.5
     Y[hidden] = np.nan
-    c = methods.get(name)(n_factors=8, max_iter=60).fit(Y, np.random.default_rng(0))
-    err = np.sqrt(np.mean((c.mean - clean)[hidden] ** 2))
     svt = methods.get("svt")().fit(Y, np.random.default_rng(0)).mean
-    assert err < 1.5 * 0.05 and err < np.sqrt(np.mean((svt - clean)[hidden] ** 2)) / 3, err
-    assert c.info["active_factors"] <= 5
+    for stop in ("heldout", "bound"):
+        c = methods.get(name)(n_factors=8, max_iter=60, stop=stop).fit(Y, np.random.default_rng(0))
+        err = np.sqrt(np.mean((c.mean - clean)[hidden] ** 2))
+        assert err < 1.5 * 0.05 and err < np.sqrt(np.mean((svt - clean)[hidden] ** 2)) / 3, err
+    assert c.info["active_factors"] <= 5  # the pruning is the converged posterior's (stop="bound")
     assert np.isfinite(c.variance).all() and (c.variance[hidden] > 0).all()
-    c = methods.get(name)(n_factors=8, max_iter=150, warmup=0).fit(Y, np.random.default_rng(0))
+    c = methods.get(name)(n_factors=8, max_iter=150, warmup=0, stop="bound").fit(Y, np.random.default_rng(0))
     assert c.info["active_factors"] == 4
     off = c.info["activation"].max(axis=0) < 0.5
     assert (np.abs(c.info["loadings"][:, off]) < 1e-3).all()
@@ -203,11 +204,12 @@ def random_walk_data(seed=3, N=20, T=30, D=6, K=3, lam=400.0, noise=0.05):
 
 def test_ar1_recovery_and_its_precisions():
     """Half hidden: the fill is below the noise level, far below svt, and the learned random-walk
-    precisions of the 3 used factors are of the order of the true 400."""
+    precisions of the 3 used factors are of the order of the true 400 (at convergence:
+    stop="bound")."""
     clean, Y, rng = random_walk_data()
     hidden = rng.random(Y.shape) < 0.5
     Y[hidden] = np.nan
-    model = methods.get("ar1")(n_factors=6, max_iter=80)
+    model = methods.get("ar1")(n_factors=6, max_iter=80, stop="bound")
     holder = {}
     c = model._fit(Y, np.random.default_rng(0), None, monitor=lambda step, s: holder.update(s=s))
     err = np.sqrt(np.mean((c.mean - clean)[hidden] ** 2))

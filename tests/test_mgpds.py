@@ -207,13 +207,14 @@ def test_equal_seeds_equal_fits_and_errors():
 def test_vbmc_recovers_a_low_rank_matrix_and_its_rank():
     """VBMC (the same skeleton, spherical ARD priors): rank 3 in 10 initial factors, half missing,
     noise 0.05: the fill is below the noise level, the ARD keeps 3 columns, the bound never
-    decreases, and it beats svt."""
+    decreases, and it beats svt. The rank is the converged posterior's (stop="bound"): the fill
+    stops improving before the ARD has pruned the last spare column."""
     rng = np.random.default_rng(1)
     clean = (rng.normal(size=(40, 3)) @ rng.normal(size=(3, 300))).reshape(40, 30, 10)
     Y = clean + 0.05 * rng.normal(size=clean.shape)
     hidden = rng.random(Y.shape) < 0.5
     Y[hidden] = np.nan
-    model = methods.get("vbmc")(n_factors=10, max_iter=100)
+    model = methods.get("vbmc")(n_factors=10, max_iter=100, stop="bound")
     values = []
 
     def monitor(step, state):
@@ -395,3 +396,79 @@ def test_gpds_prior_helps_on_factors_warped_in_time():
     mean = {k: np.mean(v) for k, v in rmse.items()}
     assert mean["mgpds"] < 0.95 * mean["multigp"], rmse
     assert mean["mgpds"] < 0.08 and mean["interp"] > 5 * mean["mgpds"], rmse
+
+
+def test_heldout_mask_holds_out_runs_of_whole_markers_like_the_gaps():
+    """About a tenth of the observed (frame, marker) cells, only observed ones, the three
+    coordinates of a marker together, in runs as long as the data's gaps (6 frames here); the
+    same for a seed."""
+    from mocapfill.methods.gpfactor import HELDOUT_FRACTION, heldout_mask, typical_gap
+    rng = np.random.default_rng(0)
+    Y = rng.normal(size=(30, 50, 12))
+    gone = np.zeros((30, 50, 4), dtype=bool)
+    for n, u in zip(*np.nonzero(rng.random((30, 4)) < 0.7)):
+        start = rng.integers(0, 44)
+        gone[n, start:start + 6, u] = True
+    Y[np.repeat(gone, 3, axis=2)] = np.nan
+    assert typical_gap(gone) == 6
+    held = heldout_mask(Y, np.random.default_rng(1), 3)
+    np.testing.assert_array_equal(held, heldout_mask(Y, np.random.default_rng(1), 3))
+    assert not (held & np.isnan(Y)).any()
+    cells = held.reshape(30, 50, 4, 3)
+    assert (cells.all(axis=3) == cells.any(axis=3)).all()
+    share = cells[..., 0].sum() / (~gone).sum()
+    assert HELDOUT_FRACTION - 0.005 <= share < HELDOUT_FRACTION + 0.02, share
+    assert 4 <= typical_gap(cells[..., 0]) <= 12  # runs of 6, cut by a real gap or joined to another
+    assert heldout_mask(np.full((2, 5, 3), np.nan), rng, 3).sum() == 0
+    runs = np.zeros((1, 10, 1), dtype=bool)
+    runs[0, 1:3] = runs[0, 5:9] = True  # a gap of 2 and one of 4: a typical missing value is in the 4
+    assert typical_gap(runs) == 4 and typical_gap(~np.ones((1, 3, 1), dtype=bool)) == 1
+
+
+def test_heldout_stop_runs_the_best_count_of_its_validation_fit():
+    """stop="heldout" fits once without the held-out cells, then on all the data for the
+    count that was best there: the same fit as stop="bound" with that max_iter."""
+    clean, Y, rng = model_data(4, N=20, T=20, D=6)
+    Y[rng.random(Y.shape) < 0.4] = np.nan
+    c = methods.get("multigp")(n_factors=8, max_iter=40).fit(Y, np.random.default_rng(3))
+    curve = c.info["heldout_rmse"]
+    assert c.info["iterations"] == int(np.argmin(curve)) + 1 and len(curve) <= 40
+    assert c.info["stopped"] in ("heldout", "bound", "cap")
+    same = methods.get("multigp")(n_factors=8, max_iter=c.info["iterations"], stop="bound").fit(
+        Y, np.random.default_rng(3))
+    np.testing.assert_array_equal(c.mean, same.mean)
+
+
+def idiosyncratic_data(seed, N=60, T=30, amp=0.3):
+    """The model's data (rank 3, little noise) plus a smooth deviation of each sequence of its
+    own, as every real repetition has; whole markers (3 coordinates) gone for half the sequence."""
+    clean, _, rng = model_data(seed, N=N, T=T, D=9, K=3)
+    t = np.linspace(0, 1, T)
+    Kt = np.exp(-0.5 * (t[:, None] - t[None, :]) ** 2 / 0.15 ** 2) + 1e-8 * np.eye(T)
+    truth = clean + amp * np.einsum("ts,nsd->ntd", np.linalg.cholesky(Kt), rng.normal(size=(N, T, 9)))
+    hidden = np.zeros(truth.shape, dtype=bool)
+    for n in range(N):
+        for d in range(0, 9, 3):
+            if rng.random() < 0.8:
+                start = rng.integers(0, T // 2)
+                hidden[n, start:start + T // 2, d:d + 3] = True
+    return truth, np.where(hidden, np.nan, truth + 0.02 * rng.normal(size=truth.shape)), hidden
+
+
+def test_heldout_stop_fills_better_where_iterating_overfits():
+    """With deviations no shared factor explains, iterating to the cap fits them into the
+    factors and the fills get worse (the cut clips' case). The held-out stop is never worse; in
+    the data sets where it stops early (3 of these 4) it fills better (0.384-0.405 against
+    0.412-0.420), on average 4 % better (0.396 against 0.413)."""
+    errors = {"heldout": [], "bound": []}
+    early = []
+    for seed in range(4):
+        truth, Y, hidden = idiosyncratic_data(seed)
+        for stop, values in errors.items():
+            c = methods.get("multigp")(n_factors=20, max_iter=150, stop=stop).fit(Y, np.random.default_rng(0))
+            values.append(float(np.sqrt(np.mean((c.mean - truth)[hidden] ** 2))))
+            if stop == "heldout":
+                early.append(c.info["iterations"] < 150)
+    pairs = list(zip(errors["heldout"], errors["bound"], early))
+    assert sum(early) >= 2 and all(h < b if e else h <= b for h, b, e in pairs), errors
+    assert np.mean(errors["heldout"]) < 0.97 * np.mean(errors["bound"]), errors

@@ -31,6 +31,9 @@ class FitContext:
     units_per_value: float = 1.0
     offset: np.ndarray | float = 0.0  # per-dimension mean removed by the normalisation
     kind: str = "markers"
+    # frames of its recording each sequence stands for (None: equal): a held-out score weighs
+    # each sequence's errors as the frames they will be mapped back to
+    sequence_frames: np.ndarray | None = None
 
     def to_data(self, Y: np.ndarray) -> np.ndarray:
         return Y * self.units_per_value + self.offset

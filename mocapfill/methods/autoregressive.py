@@ -23,7 +23,7 @@ import numpy as np
 from scipy.special import digamma, gammaln
 
 from . import gaussian_chain, positive
-from .gpfactor import GPFactorModel
+from .gpfactor import GPFactorModel, stop_setting
 from .packed import packed_outer, unpack, upper_positions
 
 
@@ -33,10 +33,11 @@ class AR1(GPFactorModel):
     reference = "thesis section 6.3.1.1"
 
     def __init__(self, n_factors: int = 64, max_iter: int = 100, tol: float = 1e-5, a: float = 1e-3,
-                 b: float = 1e-3, mu0: float = 0.0, beta0: float = 1e-3):
+                 b: float = 1e-3, mu0: float = 0.0, beta0: float = 1e-3, stop: str = "heldout"):
         self.n_factors = positive("n_factors", n_factors, integer=True)
         self.max_iter = positive("max_iter", max_iter, integer=True)
         self.tol = positive("tol", tol)
+        self.stop = stop_setting(stop)
         self.a, self.b = positive("a", a), positive("b", b)   # also a_0, b_0 of the Normal-Gamma
         self.mu0, self.beta0 = float(mu0), positive("beta0", beta0)
         self.n_gd, self.n_freq = 0, 1  # every update is closed-form

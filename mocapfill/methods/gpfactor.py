@@ -48,6 +48,55 @@ from .packed import (
 JITTER = 1e-6
 AUTO_INDUCING_MAX, AUTO_FRAMES_PER_INDUCING = 20, 3.5  # n_inducing="auto" (_inducing_count)
 LOG_BOX = 12.0  # hyper-parameters stay within e^-12..e^12 (the normalised data are O(1))
+# stop="heldout" (_fit): a validation fit without a tenth of the observed (frame, marker) cells,
+# held out in runs as long as the data's own gaps, stops once HELDOUT_PATIENCE iterations bring
+# no better error there; the fit on all the data then runs the best count. The thesis gives no
+# iteration count; the bound keeps rising long after the fills stop improving (cut clips at
+# 60 %: the best fills after about 25 iterations, at 300 7 % worse for mgpds, 28 % for multigp).
+HELDOUT_FRACTION, HELDOUT_PATIENCE = 0.1, 25
+STOPS = ("heldout", "bound")
+
+
+def _unit_dims(Y, context) -> int:
+    """Dimensions that go missing together: a marker's three coordinates, else one channel."""
+    markers = context is None or context.kind == "markers"
+    return 3 if markers and Y.shape[2] % 3 == 0 else 1
+
+
+def typical_gap(missing: np.ndarray) -> int:
+    """The length of the gap a typical missing value lies in (the median over missing values of
+    their run's length along axis 1), at least 1; 1 when nothing is missing."""
+    N, T, U = missing.shape
+    runs = missing.transpose(0, 2, 1).reshape(-1, T)
+    edges = np.diff(np.pad(runs, ((0, 0), (1, 1))).astype(np.int8), axis=1)
+    starts, stops = np.nonzero(edges == 1), np.nonzero(edges == -1)
+    lengths = stops[1] - starts[1]  # runs pair up row by row, in order
+    if not len(lengths):
+        return 1
+    order = np.argsort(lengths, kind="stable")
+    weight = np.cumsum(lengths[order])
+    return max(1, int(lengths[order][np.searchsorted(weight, weight[-1] / 2)]))
+
+
+def heldout_mask(Y: np.ndarray, rng: np.random.Generator, unit: int) -> np.ndarray:
+    """[N, T, D] True at observed entries held out for the validation fit: about HELDOUT_FRACTION
+    of the observed (frame, unit) cells, in runs of one unit (a whole marker) as long as the
+    data's typical gap (at most half a sequence): held out like the gaps being filled."""
+    N, T, D = Y.shape
+    units = D // unit
+    missing = np.isnan(Y).reshape(N, T, units, unit).any(axis=3)
+    seen = ~missing
+    target = int(HELDOUT_FRACTION * seen.sum())
+    run = min(typical_gap(missing), max(1, T // 2))
+    held = np.zeros((N, T, units), dtype=bool)
+    count, rounds = 0, 0
+    while count < target and rounds < 100:
+        k = max(1, (target - count) // run)
+        for n, u, t in zip(rng.integers(N, size=k), rng.integers(units, size=k), rng.integers(T - run + 1, size=k)):
+            held[n, t:t + run, u] = True
+        held &= seen
+        count, rounds = int(held.sum()), rounds + 1
+    return np.repeat(held[..., None], unit, axis=3).reshape(N, T, D)
 
 
 # ---------------------------------------------------------------- factor priors
@@ -309,6 +358,12 @@ _UNTOUCHED_BY_HYPER = {"O", "Y", "mw", "Sw", "mf", "var_f", "F2", "OW2", "buffer
                        "pattern_of", "weights", "logdet_w", "logdet_f", "priors"}
 
 
+def stop_setting(value) -> str:
+    if value not in STOPS:
+        raise ValueError(f"stop must be one of {', '.join(STOPS)}")
+    return value
+
+
 def _inducing_setting(value):
     if value == "auto":
         return value
@@ -319,16 +374,18 @@ class GPFactorModel(Method):
     """The shared VB skeleton; subclasses choose the factor prior."""
 
     prior_class = GPDSPrior
-    version = 1
+    version = 2  # 2: stop="heldout" (vbmc and ar1 inherit this number)
     has_variance = True
 
     def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", latent_dim: int = 1, max_iter: int = 300,
-                 tol: float = 1e-5, n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3):
+                 tol: float = 1e-5, n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
+                 stop: str = "heldout"):
         self.n_factors = positive("n_factors", n_factors, integer=True)
         self.n_inducing = _inducing_setting(n_inducing)
         self.latent_dim = positive("latent_dim", latent_dim, integer=True)
         self.max_iter = positive("max_iter", max_iter, integer=True)
         self.tol = positive("tol", tol)
+        self.stop = stop_setting(stop)
         if n_gd < 0 or n_freq < 1:
             raise ValueError("n_gd must be >= 0 and n_freq >= 1")
         self.n_gd, self.n_freq = int(n_gd), int(n_freq)
@@ -624,11 +681,48 @@ class GPFactorModel(Method):
 
     # ---- fit
     def _fit(self, Y, rng, context, monitor=None):
+        start = rng.integers(2 ** 63)  # the validation fit and the fit start from the same state
+        iterations, stopped, heldout = self.max_iter, "cap", None
+        if self.stop == "heldout":
+            held = heldout_mask(Y, np.random.default_rng([start, 1]), _unit_dims(Y, context))
+            if held.any():
+                frames = getattr(context, "sequence_frames", None)
+                weight = np.ones(len(Y)) if frames is None else np.asarray(frames, dtype=float)
+                weight = np.broadcast_to(weight[:, None, None], Y.shape)[held]
+                _, heldout, stopped = self._iterate(np.where(held, np.nan, Y), np.random.default_rng(start),
+                                                    self.max_iter, None, (held, Y[held], weight / weight.sum()))
+                iterations = int(np.argmin(heldout)) + 1
+        s, trace, converged = self._iterate(Y, np.random.default_rng(start), iterations, monitor)
+        if self.stop == "bound" or heldout is None:
+            stopped = "bound" if converged else "cap"
+        mean = (s.mw @ s.mf.T).reshape(s.N, s.T, s.D)
+        W2 = packed_second_moments(s.mw, s.Sw) * s.weights
+        F2 = s.F2
+        variance = (W2 @ F2.T - (s.mw @ s.mf.T) ** 2 + 1.0 / s.beta).reshape(s.N, s.T, s.D)
+        return Completion(mean=mean, variance=np.maximum(variance, 0.0), trace=trace,
+                          info={"iterations": len(trace), "converged": stopped != "cap", "stopped": stopped,
+                                "heldout_rmse": None if heldout is None else [float(v) for v in heldout],
+                                "beta": s.beta,
+                                "gamma": s.gamma.copy(), "loadings": s.mw.copy(),
+                                "objective": "variational lower bound",
+                                "hyper_rounds_undone": s.hyper_rounds_undone, "inducing_points": s.M,
+                                **self._extra_info(s)})
+
+    def _iterate(self, Y, rng, max_iter, monitor=None, heldout=None):
+        """VB iterations from the starting state until the bound converges or `max_iter`. With
+        `heldout` = (mask, values, weights summing to 1), the weighted RMSE of the mean at those
+        entries after every iteration (each sequence weighted by the frames it stands for),
+        stopping once HELDOUT_PATIENCE iterations bring no better one: returns (state, that
+        RMSE per iteration, "heldout" | "bound" | "cap"). Otherwise (state, bound trace,
+        whether the bound converged)."""
         s = self._init(Y, rng)
-        trace = []
+        trace, errors = [], []
         converged = False
-        for it in range(1, self.max_iter + 1):
-            progress.step(f"{self.name} iteration", it, self.max_iter)
+        if heldout is not None:
+            mask, values, weight = heldout
+            n, col = np.nonzero(mask.reshape(s.N, s.T * s.D))
+        for it in range(1, max_iter + 1):
+            progress.step(f"{self.name} iteration", it, max_iter)
             for step in (self._update_w, self._update_f, self._update_u, self._update_precisions):
                 step(s)
                 if monitor:
@@ -640,19 +734,16 @@ class GPFactorModel(Method):
             else:
                 value = self.bound(s)
             trace.append(value)
+            if heldout is not None:
+                errors.append(float(np.sqrt(weight @ (np.einsum("ik,ik->i", s.mw[n], s.mf[col]) - values) ** 2)))
+                if it - (int(np.argmin(errors)) + 1) >= HELDOUT_PATIENCE:
+                    return s, errors, "heldout"
             if len(trace) > 1 and abs(trace[-1] - trace[-2]) <= self.tol * abs(trace[-2]):
                 converged = True
                 break
-        mean = (s.mw @ s.mf.T).reshape(s.N, s.T, s.D)
-        W2 = packed_second_moments(s.mw, s.Sw) * s.weights
-        F2 = s.F2
-        variance = (W2 @ F2.T - (s.mw @ s.mf.T) ** 2 + 1.0 / s.beta).reshape(s.N, s.T, s.D)
-        return Completion(mean=mean, variance=np.maximum(variance, 0.0), trace=trace,
-                          info={"iterations": len(trace), "converged": converged, "beta": s.beta,
-                                "gamma": s.gamma.copy(), "loadings": s.mw.copy(),
-                                "objective": "variational lower bound",
-                                "hyper_rounds_undone": s.hyper_rounds_undone, "inducing_points": s.M,
-                                **self._extra_info(s)})
+        if heldout is not None:
+            return s, errors, "bound" if converged else "cap"
+        return s, trace, converged
 
     def _extra_info(self, s) -> dict:
         return {}
@@ -672,10 +763,12 @@ class VBMC(GPFactorModel):
     summary = "Variational Bayesian matrix completion (Babacan et al. 2012) on N x (T.D), ARD rank from N_h"
     reference = "Babacan, Luessi, Molina & Katsaggelos, IEEE TSP 60(8), 2012"
 
-    def __init__(self, n_factors: int = 64, max_iter: int = 200, tol: float = 1e-6, a: float = 1e-3, b: float = 1e-3):
+    def __init__(self, n_factors: int = 64, max_iter: int = 200, tol: float = 1e-6, a: float = 1e-3, b: float = 1e-3,
+                 stop: str = "heldout"):
         self.n_factors = positive("n_factors", n_factors, integer=True)
         self.max_iter = positive("max_iter", max_iter, integer=True)
         self.tol = positive("tol", tol)
+        self.stop = stop_setting(stop)
         self.a, self.b = positive("a", a), positive("b", b)
         self.n_gd, self.n_freq = 0, 1  # nothing to learn by gradients
 
@@ -719,8 +812,8 @@ class VBMC(GPFactorModel):
 
 
 class MultiGPDS(GPFactorModel):
-    version = 4  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
-    # 4: q(u) and eq. 6.44 whitened (whiten)
+    version = 5  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
+    # 4: q(u) and eq. 6.44 whitened (whiten); 5: stop="heldout"
     name = "mgpds"
     summary = "Multi-GPDS: shared dictionary of GPDS factors, variational Bayes (thesis ch. 6)"
     reference = "thesis section 6.2"
@@ -728,8 +821,8 @@ class MultiGPDS(GPFactorModel):
 
 
 class MultiGP(GPFactorModel):
-    version = 4  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
-    # 4: q(u) and eq. 6.44 whitened (whiten)
+    version = 5  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
+    # 4: q(u) and eq. 6.44 whitened (whiten); 5: stop="heldout"
     name = "multigp"
     summary = "Multi-GP: the Multi-GPDS with plain GP priors in time on the factors"
     reference = "thesis section 6.3.1.1"

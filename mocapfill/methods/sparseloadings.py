@@ -50,14 +50,14 @@ class SpikeSlabGP(GPFactorModel):
     summary = "SS-GP: spike-and-slab loadings, GP factors in time (Titsias & Lazaro-Gredilla 2011)"
     reference = "Titsias & Lazaro-Gredilla, NIPS 2011; thesis section 6.3.1.1"
     prior_class = TimeGPPrior
-    version = 5  # 2: the warm-up of the gates; 3: a hyper-parameter round that lowers the bound is undone;
-    # 4: M "auto", 300 iterations; 5: q(u) and eq. 6.44 whitened (gpfactor.whiten)
+    version = 6  # 2: the warm-up of the gates; 3: a hyper-parameter round that lowers the bound is undone;
+    # 4: M "auto", 300 iterations; 5: q(u) and eq. 6.44 whitened (gpfactor.whiten); 6: stop="heldout"
 
     def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", max_iter: int = 300, tol: float = 1e-5,
                  n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
-                 pi_a: float = 1.0, pi_b: float = 1.0, warmup: int = 10, omega0: float = 0.999):
+                 pi_a: float = 1.0, pi_b: float = 1.0, warmup: int = 10, omega0: float = 0.999, stop: str = "heldout"):
         super().__init__(n_factors=n_factors, n_inducing=n_inducing, latent_dim=1, max_iter=max_iter, tol=tol,
-                         n_gd=n_gd, n_freq=n_freq, a=a, b=b)
+                         n_gd=n_gd, n_freq=n_freq, a=a, b=b, stop=stop)
         self.pi_a, self.pi_b = positive("pi_a", pi_a), positive("pi_b", pi_b)
         self.warmup, self.omega0 = int(warmup), float(omega0)
 
@@ -153,9 +153,9 @@ class IBPGP(SpikeSlabGP):
 
     def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", max_iter: int = 300, tol: float = 1e-5,
                  n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3, alpha: float = 5.0,
-                 warmup: int = 10, omega0: float = 0.999):
+                 warmup: int = 10, omega0: float = 0.999, stop: str = "heldout"):
         super().__init__(n_factors=n_factors, n_inducing=n_inducing, max_iter=max_iter, tol=tol,
-                         n_gd=n_gd, n_freq=n_freq, a=a, b=b, warmup=warmup, omega0=omega0)
+                         n_gd=n_gd, n_freq=n_freq, a=a, b=b, warmup=warmup, omega0=omega0, stop=stop)
         self.alpha = positive("alpha", alpha)
 
     def _init_activation_prior(self, s):
