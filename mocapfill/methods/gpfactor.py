@@ -52,7 +52,7 @@ LOG_BOX = 12.0  # hyper-parameters stay within e^-12..e^12 (the normalised data 
 # held out in runs as long as the data's own gaps, stops once HELDOUT_PATIENCE iterations bring
 # no better error there; the fit on all the data then runs the best count. The thesis gives no
 # iteration count; the bound keeps rising long after the fills stop improving (cut clips at
-# 60 %: the best fills after about 25 iterations, at 300 7 % worse for mgpds, 28 % for multigp).
+# 60 %: the best fills after about 25 iterations, at 300 8 % worse for mgpds, 29 % for multigp).
 HELDOUT_FRACTION, HELDOUT_PATIENCE = 0.1, 25
 STOPS = ("heldout", "bound")
 
