@@ -29,15 +29,14 @@ CHECKPOINTS = (10, 25, 50, 75, 100, 150, 200, 300, 400, 500, 700, 1000)
 
 def problem(ratio, seed):
     from mocapfill import benchmark, pipeline
-    from mocapfill.damage import MaskOptions, damage
+    from mocapfill.damage import MaskOptions
     paths, _, _ = cut_clips()
     processing = pipeline.Processing(None, 0.0, 70, None, "lab")
     options = benchmark.BenchmarkOptions(methods=("mgpds",), ratios=(ratio,), mask=MaskOptions(ratio=ratio),
                                          processing=processing)
     recordings = benchmark.load(paths, options)
     cell = benchmark.cell_seed(seed, 0, 0)  # the benchmark's cell of (seed, this ratio alone, repetition 0)
-    removed = [damage(r, options.mask, np.random.default_rng([cell, 0, j])) for j, r in enumerate(recordings)]
-    damaged = [np.where(m, np.nan, r.values) for r, m in zip(recordings, removed)]
+    removed, damaged = benchmark.damage_cell(recordings, options.mask, cell)
     return recordings, removed, damaged, processing, cell
 
 

@@ -83,11 +83,15 @@ def _class_rmse(errors: np.ndarray) -> float:
     return _rmse(errors) if errors.size and np.isnan(errors).mean() <= 0.5 else float("nan")
 
 
+def damage_cell(recordings: list[Recording], mask_options: MaskOptions, seed: int):
+    """The masks a cell of `seed` removes (Algorithm 1 or 2 per recording) and the damaged values."""
+    removed = [damage(r, mask_options, np.random.default_rng([seed, 0, j])) for j, r in enumerate(recordings)]
+    return removed, [np.where(m, np.nan, r.values) for r, m in zip(recordings, removed)]
+
+
 def run_cell(recordings: list[Recording], method_name: str, params: dict, ratio: float, seed: int,
              options: BenchmarkOptions) -> dict:
-    mask_options = dataclasses.replace(options.mask, ratio=ratio)
-    removed = [damage(r, mask_options, np.random.default_rng([seed, 0, j])) for j, r in enumerate(recordings)]
-    damaged = [np.where(m, np.nan, r.values) for r, m in zip(recordings, removed)]
+    removed, damaged = damage_cell(recordings, dataclasses.replace(options.mask, ratio=ratio), seed)
     method = methods.get(method_name).from_params(params)
     started = time.perf_counter()
     filled = pipeline.complete(recordings, damaged, method, np.random.default_rng([seed, 1]), options.processing)

@@ -682,19 +682,19 @@ class GPFactorModel(Method):
     # ---- fit
     def _fit(self, Y, rng, context, monitor=None):
         start = rng.integers(2 ** 63)  # the validation fit and the fit start from the same state
-        iterations, stopped, heldout = self.max_iter, "cap", None
+        iterations, heldout = self.max_iter, None
         if self.stop == "heldout":
             held = heldout_mask(Y, np.random.default_rng([start, 1]), _unit_dims(Y, context))
             if held.any():
                 frames = getattr(context, "sequence_frames", None)
                 weight = np.ones(len(Y)) if frames is None else np.asarray(frames, dtype=float)
                 weight = np.broadcast_to(weight[:, None, None], Y.shape)[held]
-                _, heldout, stopped = self._iterate(np.where(held, np.nan, Y), np.random.default_rng(start),
-                                                    self.max_iter, None, (held, Y[held], weight / weight.sum()))
+                _, _, heldout, validation_stop = self._iterate(np.where(held, np.nan, Y), np.random.default_rng(start),
+                                                               self.max_iter, None, (held, Y[held], weight / weight.sum()))
                 iterations = int(np.argmin(heldout)) + 1
-        s, trace, converged = self._iterate(Y, np.random.default_rng(start), iterations, monitor)
-        if self.stop == "bound" or heldout is None:
-            stopped = "bound" if converged else "cap"
+        s, trace, _, stopped = self._iterate(Y, np.random.default_rng(start), iterations, monitor)
+        if heldout is not None:  # the validation fit's reason is the fit's: the count came from it
+            stopped = validation_stop
         mean = (s.mw @ s.mf.T).reshape(s.N, s.T, s.D)
         W2 = packed_second_moments(s.mw, s.Sw) * s.weights
         F2 = s.F2
@@ -709,15 +709,13 @@ class GPFactorModel(Method):
                                 **self._extra_info(s)})
 
     def _iterate(self, Y, rng, max_iter, monitor=None, heldout=None):
-        """VB iterations from the starting state until the bound converges or `max_iter`. With
-        `heldout` = (mask, values, weights summing to 1), the weighted RMSE of the mean at those
-        entries after every iteration (each sequence weighted by the frames it stands for),
-        stopping once HELDOUT_PATIENCE iterations bring no better one: returns (state, that
-        RMSE per iteration, "heldout" | "bound" | "cap"). Otherwise (state, bound trace,
-        whether the bound converged)."""
+        """VB iterations from the starting state until the bound converges or `max_iter`; with
+        `heldout` = (mask, values, weights summing to 1), also the weighted RMSE of the mean at
+        those entries after every iteration (each sequence weighted by the frames it stands for),
+        stopping once HELDOUT_PATIENCE iterations bring no better one. Returns (state, bound
+        trace, held-out RMSE per iteration, "heldout" | "bound" | "cap")."""
         s = self._init(Y, rng)
         trace, errors = [], []
-        converged = False
         if heldout is not None:
             mask, values, weight = heldout
             n, col = np.nonzero(mask.reshape(s.N, s.T * s.D))
@@ -737,13 +735,10 @@ class GPFactorModel(Method):
             if heldout is not None:
                 errors.append(float(np.sqrt(weight @ (np.einsum("ik,ik->i", s.mw[n], s.mf[col]) - values) ** 2)))
                 if it - (int(np.argmin(errors)) + 1) >= HELDOUT_PATIENCE:
-                    return s, errors, "heldout"
+                    return s, trace, errors, "heldout"
             if len(trace) > 1 and abs(trace[-1] - trace[-2]) <= self.tol * abs(trace[-2]):
-                converged = True
-                break
-        if heldout is not None:
-            return s, errors, "bound" if converged else "cap"
-        return s, trace, converged
+                return s, trace, errors, "bound"
+        return s, trace, errors, "cap"
 
     def _extra_info(self, s) -> dict:
         return {}
