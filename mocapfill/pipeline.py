@@ -10,7 +10,7 @@ import numpy as np
 
 from . import methods, sequences
 from .errors import InputError, MethodError, UsageError
-from .recording import Recording
+from .recording import Recording, gap_bridge
 
 log = logging.getLogger(__name__)
 
@@ -226,19 +226,6 @@ def to_mm(recordings: list[Recording]) -> float:
             raise InputError(r.path, f"its units ({r.units}) differ from those of {first.path} ({first.units}): "
                                      f"they cannot be fitted together (repair them apart, or give --units)")
     return UNITS_TO_MM.get(first.units, 1.0) if first.kind == "markers" else 1.0
-
-
-def gap_bridge(residual: np.ndarray) -> np.ndarray:
-    """Per column of residual [frames, D] (NaN in the gaps): 0 where known, and in each gap the
-    line between the known values on either side (held at a trial end); 0 throughout a column
-    with no known value (a marker the trial never observes keeps the model's fill)."""
-    out = np.zeros(residual.shape)
-    frames = np.arange(len(residual))
-    for c in np.flatnonzero(np.isnan(residual).any(axis=0)):
-        known = ~np.isnan(residual[:, c])
-        if known.any():
-            out[~known, c] = np.interp(frames[~known], frames[known], residual[known, c])
-    return out
 
 
 def left_unfilled(filled: Filled) -> str | None:

@@ -168,6 +168,19 @@ def runs_of_true(flags: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[0::2].tolist(), edges[1::2].tolist()))
 
 
+def gap_bridge(residual: np.ndarray) -> np.ndarray:
+    """Per column of residual [frames, D] (NaN in the gaps): 0 where known, and in each gap the
+    line between the known values on either side (held at a trial end); 0 throughout a column
+    with no known value (a marker the trial never observes keeps the model's fill)."""
+    out = np.zeros(residual.shape)
+    frames = np.arange(len(residual))
+    for c in np.flatnonzero(np.isnan(residual).any(axis=0)):
+        known = ~np.isnan(residual[:, c])
+        if known.any():
+            out[~known, c] = np.interp(frames[~known], frames[known], residual[known, c])
+    return out
+
+
 def largest_steps(P: np.ndarray, seen: np.ndarray) -> np.ndarray:
     """Per marker, the largest distance it moves between two consecutive frames where it is seen
     (0 for a marker never seen twice in a row); P [frames, markers, 3], seen [frames, markers]."""

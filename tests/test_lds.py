@@ -7,6 +7,7 @@ from scipy.stats import multivariate_normal
 
 from mocapfill import formats, methods, pipeline
 from mocapfill.methods import lds
+from mocapfill.recording import largest_steps
 
 from conftest import fixture
 
@@ -184,3 +185,56 @@ def test_the_sd_is_calibrated_on_the_damaged_coordinates():
         fit = lds.fill_trial(X, checks=True)
         err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden] * fit.sd_scale
         assert 0.9 <= np.mean(err <= 2 * sd) <= 0.995, (offset, np.mean(err <= 2 * sd), fit.sd_scale)
+
+
+def test_fills_meet_the_data_at_both_ends_of_each_gap():
+    """The K states miss a slowly changing part of every coordinate, so the smoother's fill of a
+    short black-out starts off the data (on a CMU dance excerpt, 4-frame black-outs: 1.4 mm off,
+    where the line is 0.3 mm off). With the residual at the gap's ends bridged across it
+    (meets_data, the method's default) the fill meets the data at both ends: its steps into and
+    out of the gaps are those of the truth there, and it is no worse than the line."""
+    truth = formats.read(fixture("cmu_85_02_200.c3d")).values
+    X = truth.copy()
+    starts = range(10, len(X) - 10, 25)
+    for s in starts:
+        X[s:s + 4] = np.nan
+    seen = ~np.isnan(X)
+    raw = lds.fill_trial(X)
+    met = lds.fill_trial(X, meet_data=True)
+    line = lds.bridged(truth, seen)
+
+    def rmse(v):
+        return np.sqrt(np.mean((v - truth)[~seen] ** 2))
+    assert rmse(met.values) < 0.5 * rmse(raw.values) and rmse(met.values) <= rmse(line), \
+        (rmse(met.values), rmse(raw.values), rmse(line))
+    assert np.array_equal(met.values[seen], raw.values[seen])  # only the gaps move
+    T, M = len(X), X.shape[1] // 3
+    largest = largest_steps(X.reshape(T, M, 3), seen.reshape(T, M, 3).all(axis=2))  # per marker, mm
+
+    def step(a, b):
+        return np.linalg.norm((a - b).reshape(M, 3), axis=1)
+    def worst(v):  # the largest step into or out of a gap, over the marker's largest observed step
+        return max(max((step(v[s], X[s - 1]) / largest).max(), (step(X[s + 4], v[s + 3]) / largest).max()) for s in starts)
+    # the truth's own steps there reach 1.02 x; the unbridged fill's 2.7 x
+    assert worst(met.values) <= 1.25 < 2.0 <= worst(raw.values), (worst(met.values), worst(raw.values))
+
+
+def test_black_out_checks_hide_whole_frames_like_the_black_outs():
+    """A trial with black-outs gets checks of whole frames (blackout_blocks): blocks of the
+    black-outs' typical length, as many as cover their share of the trial (at most a quarter),
+    dealt to the folds in turn; a trial without black-outs gets none."""
+    T, D = 1200, 12
+    seen = np.ones((T, D), dtype=bool)
+    assert (lds.blackout_blocks(seen) == -1).all()
+    seen[::7, :3] = False  # marker gaps are not black-outs
+    assert (lds.blackout_blocks(seen) == -1).all()
+    for start in range(30, T - 12, 60):  # 12-frame black-outs, a fifth of the frames
+        seen[start:start + 12] = False
+    blocks = lds.blackout_blocks(seen)
+    runs = lds.runs_of_true(blocks >= 0)
+    assert {b - a for a, b in runs} == {12}
+    assert 0.15 <= np.mean(blocks >= 0) <= 0.2 + 1e-9
+    assert [int(blocks[a]) for a, _ in runs] == [k % lds.FOLDS for k in range(len(runs))]
+    seen[:] = True
+    seen[::2] = False  # black-outs on half the frames: the checks still hide at most a quarter
+    assert np.mean(lds.blackout_blocks(seen) >= 0) <= lds.BLACKOUT_SHARE

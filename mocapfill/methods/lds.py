@@ -7,7 +7,9 @@ constraints).
 A hidden state of K dimensions generates every coordinate (the markers' spatial correlation) and
 evolves by A (their dynamics); only the observed entries of y_t enter, so no frame needs to be
 complete and a frame with every marker missing (a black-out) is filled from the dynamics on both
-sides. The posterior of y at a missing entry is the fill and its variance (C V_t C^T + r).
+sides. The posterior of y at a missing entry is the fill and its variance (C V_t C^T + r); the
+method's fills then meet the data at both ends of each gap (meets_data: the part of a coordinate
+that the K states miss changes slowly, so the residual at the gap's ends is bridged across it).
 
 - E step: the posterior over x_1..x_T is a Gaussian chain (gaussian_chain.py): precision blocks
   J_tt = C^T diag(o_t / r) C + (V0^-1 at t = 1, else Q^-1) + (A^T Q^-1 A before T), coupling
@@ -34,9 +36,10 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import scipy.stats
 
 from .. import bodyframe, progress
-from ..recording import runs_of_true
+from ..recording import gap_bridge, runs_of_true
 from . import Completion, Method, gaussian_chain
 
 LOG_2PI = np.log(2.0 * np.pi)
@@ -340,22 +343,32 @@ class TrialFit:
     trace: list[float]
     checks: np.ndarray | None = None  # [T, D] cross-fitted predictions of the observed entries (fill_trial)
     sd_scale: float = 1.0             # with checks: the factor that calibrates the sd on them (fill_trial)
+    blackout_sd_scale: float = 1.0    # the same in black-outs, frames where nothing is seen (_calibrate)
+
+    def calibrated_variance(self, seen: np.ndarray) -> np.ndarray:
+        """The variance times the squared scale: the black-out one in frames where nothing is seen."""
+        black = ~seen.any(axis=1, keepdims=True)
+        return self.variance * np.where(black, self.blackout_sd_scale, self.sd_scale) ** 2
 
 
 def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
-               frame: str = "body", chunk_frames: int = 240, checks: bool = False) -> TrialFit:
+               frame: str = "body", chunk_frames: int = 240, checks: bool = False,
+               meet_data: bool = False, blackout_checks: bool = False) -> TrialFit:
     """The LDS of one trial [T, D] (data units, NaN where missing; markers as XYZ columns when
     `frame` is "body"), fitted by EM on its observed entries. With `checks`, every observed entry
     is also predicted with it hidden: FOLDS complementary folds (blocks of the trial's typical gap
     length, typical_gap, shifted from one marker to the next, so that at every frame a quarter of
     the markers are hidden), each predicted by parameters refitted without it (REFIT_ITER
     iterations), which is how `local` scores this predictor on its pretend gaps like the PCA's
-    (local.py)."""
-    return fill_trials([data], state_dim, max_iter, tol, frame, chunk_frames, checks)[0]
+    (local.py). With `meet_data`, every gap's fill (and every check) meets the data at both ends
+    (meets_data). With `blackout_checks`, a trial with black-outs also has checks of whole frames
+    (blackout_blocks), which calibrate the sd there (TrialFit.blackout_sd_scale)."""
+    return fill_trials([data], state_dim, max_iter, tol, frame, chunk_frames, checks, meet_data, blackout_checks)[0]
 
 
 def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
-                frame: str = "body", chunk_frames: int = 240, checks: bool = False) -> list[TrialFit]:
+                frame: str = "body", chunk_frames: int = 240, checks: bool = False,
+                meet_data: bool = False, blackout_checks: bool = False) -> list[TrialFit]:
     """fill_trial of several trials, each its own model: the EMs of trials of one length (and of
     each trial's check refits) run side by side (run_em), with the same numbers as one by one.
     What gains: short trials, whose E steps are mostly Python-level steps (the 70-frame clips of
@@ -372,6 +385,9 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
             K, T, D = main.params.A.shape[0], *trial.seen.shape
             group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
             fold = (np.arange(T)[:, None] // typical_gap(trial.seen) + group[None, :]) % FOLDS
+            blocks = blackout_blocks(trial.seen) if blackout_checks else np.full(T, -1)
+            fold = np.where(blocks[:, None] >= 0, blocks[:, None], fold)
+            trial.check_blackouts = blocks >= 0
             for f in range(FOLDS):
                 # parameters learned without the fold: under the full fit's own parameters the
                 # hidden entries were predicted by a model that had seen them (85_02's 810
@@ -395,11 +411,26 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     fits = []
     for k, trial in enumerate(prepared):
         params, (values, variance), lik = results[mains[k]]
+        if meet_data:
+            values = meets_data(trial.data, trial.seen, values)
         fit = TrialFit(values, variance, params, lik)
         if checks:
-            _calibrate(fit, trial, [(hide, results[i][1]) for i, hide in folds[k]])
+            refits = [(hide, results[i][1]) for i, hide in folds[k]]
+            if meet_data:  # each check meets the data its refit kept, as the fills meet theirs
+                refits = [(hide, (meets_data(trial.data, trial.seen & ~hide, guess), var)) for hide, (guess, var) in refits]
+            _calibrate(fit, trial, refits)
         fits.append(fit)
     return fits
+
+
+def meets_data(data: np.ndarray, seen: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """`values` [T, D] with each gap of `seen` (per coordinate) shifted by the model's residual
+    (data - values) at the frames around it, interpolated linearly across it (held at a trial
+    end), so that the fill meets the data at both ends. The rank-K reconstruction C x + mu misses
+    a part of every coordinate that changes slowly (its residual is far from the white noise r of
+    the model): unbridged, a 3-frame black-out on HDM_bd was filled 13 mm off where the line
+    across it was 1.2 mm off, and every fill stepped at its ends."""
+    return np.where(seen, values, values + gap_bridge(np.where(seen, data - values, np.nan)))
 
 
 class _Prepared:
@@ -418,6 +449,7 @@ class _Prepared:
         self.scale = float(np.std(X[seen])) or 1.0
         self.Z = np.where(seen, (X - self.centre) / self.scale, 0.0)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
+        self.check_blackouts = np.zeros(T, dtype=bool)  # frames the checks hide whole (blackout_blocks)
 
     def to_data(self, z_mean, z_var):
         z_mean = z_mean.copy()
@@ -438,19 +470,51 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list):
     # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
     # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
     calibrated = (~seen).any(axis=0)
+    in_blackout = trial.check_blackouts[:, None]
+    z_scores, z_blackouts = [], []
     for hide, (guess, guess_var) in folds:
         fit.checks[hide & seen] = guess[hide & seen]
-        z_scores.append(((guess - data) / np.sqrt(np.maximum(guess_var, 1e-300)))[hide & seen & calibrated])
+        z = (guess - data) / np.sqrt(np.maximum(guess_var, 1e-300))
+        z_scores.append(z[hide & seen & calibrated & ~in_blackout])
+        z_blackouts.append(z[hide & seen & in_blackout])
     # the model's own variance is too small where the motion is not a linear system (its
     # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
     # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
     # 95 % quantile overshot: 98.5-99.4 % held, the refits having a quarter less data)
-    z = np.abs(np.concatenate(z_scores))
+    fit.sd_scale = _scale(z_scores, 0.5)
+    # in a black-out the errors are heavier-tailed than a normal of that median (+-2 sd held
+    # 78-89 % of the true values): there the scale matches the 95 % quantile of the black-out
+    # checks' |z| to a normal's, the level of the +-2 sd band itself
+    fit.blackout_sd_scale = _scale(z_blackouts, BLACKOUT_QUANTILE) if trial.check_blackouts.any() else fit.sd_scale
+
+
+def _scale(z_scores: list[np.ndarray], quantile: float) -> float:
+    """The factor (at least 1) that brings the |z| quantile of the checks to a normal's."""
+    z = np.abs(np.concatenate(z_scores)) if z_scores else np.zeros(0)
     z = z[np.isfinite(z)]
-    fit.sd_scale = max(1.0, float(np.median(z)) / 0.674) if z.size else 1.0
+    return max(1.0, float(np.quantile(z, quantile)) / scipy.stats.norm.ppf(0.5 + quantile / 2)) if z.size else 1.0
+
+
+def blackout_blocks(seen: np.ndarray) -> np.ndarray:
+    """[T] the check fold of each frame hidden whole, like a black-out (-1: none): when the trial
+    has black-outs (frames where nothing is seen), blocks of their typical length, as many as
+    cover the share of the trial they cover (at most BLACKOUT_SHARE), spread evenly and dealt to
+    the FOLDS folds in turn."""
+    T = len(seen)
+    black = ~seen.any(axis=1)
+    out = np.full(T, -1)
+    if black.sum() < 2 or black.all():
+        return out
+    length = typical_gap(~black[:, None])
+    period = max(length + 1, int(round(length / min(black.mean(), BLACKOUT_SHARE))))
+    for k, start in enumerate(range(period // 2, T - length + 1, period)):
+        out[start:start + length] = k % FOLDS
+    return out
 
 
 FOLDS = 4        # each check hides a quarter of the observed entries, in gap-sized blocks
+BLACKOUT_SHARE = 0.25    # the black-out checks hide at most this share of the frames (blackout_blocks)
+BLACKOUT_QUANTILE = 0.95  # the quantile of their |z| that calibrates the sd in black-outs
 REFIT_ITER = 30  # EM iterations of each check's refit (the full fit's: max_iter)
 
 
@@ -475,8 +539,10 @@ class LDS(Method):
     # 2: the body frame estimated on data of unit size (scale-free); coordinates never seen left missing;
     # 3: EM learns from the trial cut into pieces of chunk_frames (fit_lds), about twice as fast;
     # 4: the sd calibrated on refitted checks (fill_trial; calibrate=False: the model's own);
-    # 5: calibrated on the checks of the coordinates that have gaps only (the fills are unchanged)
-    version = 5
+    # 5: calibrated on the checks of the coordinates that have gaps only (the fills are unchanged);
+    # 6: fills and checks meet the data at both ends of each gap (meets_data); the sd in black-outs
+    # calibrated on checks of whole frames (blackout_blocks)
+    version = 6
     single_trial = True
     independent_sequences = True
     has_variance = True
@@ -517,10 +583,11 @@ class LDS(Method):
                 continue
             data = context.to_data(Y[n])
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
-                             self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate)
+                             self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
+                             meet_data=True, blackout_checks=True)
             never += int((seen.sum(axis=0) == 0).sum())
             mean[n] = context.from_data(fit.values)
-            var[n] = fit.variance * fit.sd_scale ** 2 / context.units_per_value ** 2
+            var[n] = fit.calibrated_variance(seen) / context.units_per_value ** 2
             scales.append(fit.sd_scale)
             params, lik = fit.params, fit.trace
             trace.append(lik)
