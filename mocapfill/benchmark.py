@@ -364,6 +364,8 @@ def _run_grid(paths: list[str], out_dir: Path, options: BenchmarkOptions, per_me
                           "units_frac": options.mask.units_frac, "repetitions": options.repetitions,
                           "seed": options.seed, "stl": options.stl, "classify": options.classify,
                           "cycles": options.cycles,
+                          "params": {m: dict(v) for m, v in per_method.items() if v},
                           **dataclasses.asdict(options.processing)}
+    summary["made_by"] = report.provenance(list(options.methods))  # what produced these figures
     report.write_benchmark(out_dir, table, summary)
     return table, summary

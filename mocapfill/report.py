@@ -190,7 +190,9 @@ def _iterations_cell(c: dict) -> str:
 
 def render_summary(summary: dict) -> str:
     o = summary.get("options", {})
-    lines = ["# mocapfill benchmark", "",
+    params = "; ".join(f"{m}: " + ", ".join(f"{k}={v}" for k, v in kv.items()) for m, kv in o.get("params", {}).items())
+    lines = ["# mocapfill benchmark", "", *summary.get("made_by", []),
+             *([f"- parameters: {params}"] if params else []), "",
              f"Files: {', '.join(Path(f).name for f in summary.get('files', []))}. "
              f"Algorithm {o.get('algorithm')}, lambda {o.get('lam')}, unit {o.get('unit')}, "
              f"{o.get('repetitions')} repetitions, seed {o.get('seed')}; total {summary.get('seconds')} s.", "",

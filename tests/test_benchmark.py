@@ -100,6 +100,10 @@ def test_stl_mtl_sharing_and_classify_outputs(tmp_path):
     assert set(classes["knn"]) == {"interp", "svt"}
     md = (tmp_path / "b" / "summary.md").read_text()
     assert "| svt | hdm | STL |" in md and "Excess 3-NN" in md
+    # what produced the figures: version, commit, the methods' versions, the parameters given
+    assert f"- method versions: interp {methods.get('interp').version}, svt {methods.get('svt').version}" in md
+    assert "- mocapfill " in md and ", commit " in md and "- parameters: svt: max_iter=60" in md
+    assert summary["options"]["params"] == {"svt": {"max_iter": "60"}}  # as given
     assert (tmp_path / "b" / "sharing_svt.png").read_bytes()[:4] == b"\x89PNG"
     bad = run_cli("benchmark", fixture("hdm_mm_200.c3d"), "--stl", "-o", tmp_path / "d")
     assert bad.returncode == 2 and "--stl and --classify need classes" in bad.stderr
