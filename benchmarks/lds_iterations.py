@@ -1,0 +1,111 @@
+"""How `lds`'s fills change with EM's iteration count, on development masks of the shared trials.
+
+    python benchmarks/lds_iterations.py [--seed 5] [--iterations 100] [--cases 0.5:1.0,0.5:0.2,0.3:1.0,0.3:0.2]
+                                        [--out DIR]
+
+Each case R:F damages the three complete shared trials like `benchmarks/realistic_damage.py`
+(`mocapfill mask --ratio R --units-frac F --segment-seconds 2 --seed SEED`; seeds 0-2 are the
+masks of docs/results/lds-coverage, so they are refused here). One EM run per trial, as
+`fill_trial` learns it (the trial in pieces, the body frame), is scored after each checkpoint:
+its posterior's fill of the removed values, made to meet the data (`lds.meets_data`), against
+the truth (RMSE in mm). Beside it, the fill of cells held out of the observed data (a tenth of
+the observed marker cells of the damaged markers, in runs as long as the gaps, the factor models'
+`heldout_mask`) by a second run that did not see them: whether held-out cells could choose the
+iteration count, as they do for the VB factor models.
+"""
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from mocapfill import formats
+from mocapfill.damage import MaskOptions
+from mocapfill.damage import run as mask_run
+from mocapfill.methods import lds
+from mocapfill.methods.gpfactor import heldout_mask
+from mocapfill.report import provenance, write_result
+
+DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
+TRIALS = ["HDM_bd_05-01_01_120.c3d", "HDM_mm_01-02_03_120.c3d", "85_02.c3d"]
+CHECKPOINTS = (0, 10, 20, 30, 50, 70, 100, 150, 200)
+
+
+class _ScoredRun(lds._EMRun):
+    """An EM run whose fill (made to meet its data) is scored by to_error after every iteration."""
+
+    def __init__(self, Y, seen, chunks, to_error, state_dim=None):
+        self.to_error, self.errors = to_error, []
+        super().__init__(Y, seen, state_dim, 0.0, chunks)  # tol 0: never stops on the likelihood
+
+    def took(self, post):
+        super().took(post)
+        T, D = self.Y.shape
+        fill = (post.mean @ self.params.C.T + self.params.mu).swapaxes(0, 1).reshape(-1, D)[:T]
+        self.errors.append(self.to_error(lds.meets_data(self.Y, self.seen, fill)))
+
+
+def curves(data: np.ndarray, truth: np.ndarray, iterations: int):
+    """(RMSE in mm of the removed values, RMSE of held-out cells in normalised units) per iteration."""
+    trial = lds._Prepared(data, "body", 240)
+    T, D = trial.seen.shape
+    removed = np.isnan(data) & ~np.isnan(truth)
+
+    def truth_error(fill):
+        values, _ = trial.to_data(fill, np.zeros_like(fill))
+        return float(np.sqrt(np.mean((values - truth)[removed] ** 2)))
+    damaged = np.repeat((~trial.seen).reshape(T, -1, 3).any(axis=(0, 2)), 3)
+    held = np.zeros((T, D), dtype=bool)
+    held[:, damaged] = heldout_mask(np.where(trial.seen, trial.Z, np.nan)[:, damaged][None],
+                                    np.random.default_rng(0), 3)[0]
+    kept = trial.seen & ~held
+
+    def held_error(fill):
+        return float(np.sqrt(np.mean((fill - trial.Z)[held] ** 2)))
+    fit = _ScoredRun(trial.Z, trial.seen, trial.chunks, truth_error)
+    # the same state dimension, so that both run side by side (run_em)
+    runs = [fit, _ScoredRun(np.where(kept, trial.Z, 0.0), kept, trial.chunks, held_error, fit.params.A.shape[0])]
+    lds.run_em(runs, [iterations, iterations])
+    return runs[0].errors, runs[1].errors
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--cases", default="0.5:1.0,0.5:0.2,0.3:1.0,0.3:0.2")
+    ap.add_argument("--out", type=Path)
+    args = ap.parse_args()
+    if args.seed in (0, 1, 2):
+        sys.exit("--seed 0, 1 and 2 draw the masks of docs/results/lds-coverage; choose another (a development mask)")
+    checkpoints = [c for c in CHECKPOINTS if c <= args.iterations]
+    body = [f"Development masks (seed {args.seed}). Per case and trial: the RMSE (mm) of the removed values after "
+            "each iteration count, and (below it) the held-out cells' RMSE (normalised units) of a run without "
+            "them. Bold: the best checkpoint of each row; the last column, the best count of all.", "",
+            "| trial | R | F | row | " + " | ".join(str(c) for c in checkpoints) + " | best count |",
+            "|---|---:|---:|---|" + "---:|" * (len(checkpoints) + 1)]
+    for case in args.cases.split(","):
+        ratio, frac = (float(x) for x in case.split(":"))
+        for name in TRIALS:
+            truth = formats.read(DATA / name).values
+            with tempfile.TemporaryDirectory() as tmp:
+                mask_run([str(DATA / name)], Path(tmp), MaskOptions(ratio=ratio, units_frac=frac, segment_seconds=2,
+                                                                    seed=args.seed))
+                data = formats.read(Path(tmp) / name).values
+            real, held = curves(data, truth, args.iterations)
+            for label, errors, digits in (("removed, mm", real, 1), ("held-out cells", held, 3)):
+                shown = [errors[c] for c in checkpoints]
+                cells = [f"**{e:.{digits}f}**" if e == min(shown) else f"{e:.{digits}f}" for e in shown]
+                body.append(f"| {name.split('.')[0][:6]} | {ratio} | {frac} | {label} | " + " | ".join(cells) +
+                            f" | {int(np.argmin(errors))} |")
+            print(body[-2], body[-1], sep="\n", flush=True)
+    if args.out:
+        write_result(args.out, "`lds`: fills against EM's iteration count (development masks)", "lds_iterations.py",
+                     sys.argv[1:], provenance(["lds"]), body)
+    else:
+        print("\n".join(body))
+
+
+if __name__ == "__main__":
+    main()
