@@ -10,8 +10,9 @@ masks of docs/results/lds-coverage, so they are refused here). One EM run per tr
 its posterior's fill of the removed values, made to meet the data (`lds.meets_data`), against
 the truth (RMSE in mm). Beside it, the fill of cells held out of the observed data (a tenth of
 the observed marker cells of the damaged markers, in runs as long as the gaps, the factor models'
-`heldout_mask`) by a second run that did not see them: whether held-out cells could choose the
-iteration count, as they do for the VB factor models.
+`heldout_mask`) by a second run that did not see them, and the fill of `fill_trial`'s fold
+checks by their refits: whether either could choose the iteration count, as held-out cells do
+for the VB factor models.
 """
 import argparse
 import sys
@@ -47,7 +48,9 @@ class _ScoredRun(lds._EMRun):
 
 
 def curves(data: np.ndarray, truth: np.ndarray, iterations: int):
-    """(RMSE in mm of the removed values, RMSE of held-out cells in normalised units) per iteration."""
+    """Per iteration: the RMSE in mm of the removed values; the RMSE (normalised units) of held-out
+    cells; that of fill_trial's fold checks (each fold refitted without it, scored on the
+    coordinates that have gaps, as the sd is calibrated)."""
     trial = lds._Prepared(data, "body", 240)
     T, D = trial.seen.shape
     removed = np.isnan(data) & ~np.isnan(truth)
@@ -64,10 +67,17 @@ def curves(data: np.ndarray, truth: np.ndarray, iterations: int):
     def held_error(fill):
         return float(np.sqrt(np.mean((fill - trial.Z)[held] ** 2)))
     fit = _ScoredRun(trial.Z, trial.seen, trial.chunks, truth_error)
-    # the same state dimension, so that both run side by side (run_em)
-    runs = [fit, _ScoredRun(np.where(kept, trial.Z, 0.0), kept, trial.chunks, held_error, fit.params.A.shape[0])]
-    lds.run_em(runs, [iterations, iterations])
-    return runs[0].errors, runs[1].errors
+    K = fit.params.A.shape[0]  # every run with the fit's state dimension, so that all run side by side (run_em)
+    runs = [fit, _ScoredRun(np.where(kept, trial.Z, 0.0), kept, trial.chunks, held_error, K)]
+    fold = (np.arange(T)[:, None] // lds.typical_gap(trial.seen) + np.arange(D)[None, :] // 3) % lds.FOLDS
+    scored = [(fold == f) & trial.seen & (~trial.seen).any(axis=0) for f in range(lds.FOLDS)]
+    for f in range(lds.FOLDS):
+        refit_kept = trial.seen & (fold != f)
+        runs.append(_ScoredRun(np.where(refit_kept, trial.Z, 0.0), refit_kept, trial.chunks,
+                               lambda fill, m=scored[f]: float(((fill - trial.Z)[m] ** 2).sum()), K))
+    lds.run_em(runs, [iterations] * len(runs))
+    checks = np.sqrt(np.sum([r.errors for r in runs[2:]], axis=0) / sum(m.sum() for m in scored))
+    return runs[0].errors, runs[1].errors, list(checks)
 
 
 def main():
@@ -81,8 +91,9 @@ def main():
         sys.exit("--seed 0, 1 and 2 draw the masks of docs/results/lds-coverage; choose another (a development mask)")
     checkpoints = [c for c in CHECKPOINTS if c <= args.iterations]
     body = [f"Development masks (seed {args.seed}). Per case and trial: the RMSE (mm) of the removed values after "
-            "each iteration count, and (below it) the held-out cells' RMSE (normalised units) of a run without "
-            "them. Bold: the best checkpoint of each row; the last column, the best count of all.", "",
+            "each iteration count; below it the held-out cells' RMSE (normalised units) of a run without "
+            "them, and the fold checks' RMSE of their refits. Bold: the best checkpoint of each row; the last "
+            "column, the best count of all.", "",
             "| trial | R | F | row | " + " | ".join(str(c) for c in checkpoints) + " | best count |",
             "|---|---:|---:|---|" + "---:|" * (len(checkpoints) + 1)]
     for case in args.cases.split(","):
@@ -93,13 +104,14 @@ def main():
                 mask_run([str(DATA / name)], Path(tmp), MaskOptions(ratio=ratio, units_frac=frac, segment_seconds=2,
                                                                     seed=args.seed))
                 data = formats.read(Path(tmp) / name).values
-            real, held = curves(data, truth, args.iterations)
-            for label, errors, digits in (("removed, mm", real, 1), ("held-out cells", held, 3)):
+            real, held, checks = curves(data, truth, args.iterations)
+            for label, errors, digits in (("removed, mm", real, 1), ("held-out cells", held, 3),
+                                          ("fold checks", checks, 3)):
                 shown = [errors[c] for c in checkpoints]
                 cells = [f"**{e:.{digits}f}**" if e == min(shown) else f"{e:.{digits}f}" for e in shown]
                 body.append(f"| {name.split('.')[0][:6]} | {ratio} | {frac} | {label} | " + " | ".join(cells) +
                             f" | {int(np.argmin(errors))} |")
-            print(body[-2], body[-1], sep="\n", flush=True)
+            print(*body[-3:], sep="\n", flush=True)
     if args.out:
         write_result(args.out, "`lds`: fills against EM's iteration count (development masks)", "lds_iterations.py",
                      sys.argv[1:], provenance(["lds"]), body)

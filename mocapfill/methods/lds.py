@@ -428,8 +428,8 @@ def meets_data(data: np.ndarray, seen: np.ndarray, values: np.ndarray) -> np.nda
     (data - values) at the frames around it, interpolated linearly across it (held at a trial
     end), so that the fill meets the data at both ends. The rank-K reconstruction C x + mu misses
     a part of every coordinate that changes slowly (its residual is far from the white noise r of
-    the model): unbridged, a 3-frame black-out on HDM_bd was filled 13 mm off where the line
-    across it was 1.2 mm off, and every fill stepped at its ends."""
+    the model): unbridged, black-outs of under 10 frames on HDM_bd were filled 13 mm off where
+    the line across them was 1.2 mm off, and every fill stepped at its ends."""
     return np.where(seen, values, values + gap_bridge(np.where(seen, data - values, np.nan)))
 
 
