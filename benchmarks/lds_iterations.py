@@ -69,7 +69,7 @@ def curves(data: np.ndarray, truth: np.ndarray, iterations: int):
     fit = _ScoredRun(trial.Z, trial.seen, trial.chunks, truth_error)
     K = fit.params.A.shape[0]  # every run with the fit's state dimension, so that all run side by side (run_em)
     runs = [fit, _ScoredRun(np.where(kept, trial.Z, 0.0), kept, trial.chunks, held_error, K)]
-    fold = (np.arange(T)[:, None] // lds.typical_gap(trial.seen) + np.arange(D)[None, :] // 3) % lds.FOLDS
+    fold, _ = lds.check_folds(trial.seen)
     scored = [(fold == f) & trial.seen & (~trial.seen).any(axis=0) for f in range(lds.FOLDS)]
     for f in range(lds.FOLDS):
         refit_kept = trial.seen & (fold != f)

@@ -377,17 +377,14 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     runs, budgets, owner = [], [], []  # owner: each run's trial
     mains = []                         # per trial: the index of its fit's run
     folds = [[] for _ in prepared]     # per trial: (index of the refit's run, the entries it hides)
+    blackouts = [None] * len(prepared)  # per trial: the frames its checks hide whole (check_folds)
     for k, trial in enumerate(prepared):
         main = _EMRun(trial.Z, trial.seen, state_dim, tol, trial.chunks)
         mains.append(len(runs))
         runs.append(main), budgets.append(max_iter), owner.append(k)
         if checks:
-            K, T, D = main.params.A.shape[0], *trial.seen.shape
-            group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
-            fold = (np.arange(T)[:, None] // typical_gap(trial.seen) + group[None, :]) % FOLDS
-            blocks = blackout_blocks(trial.seen) if blackout_checks else np.full(T, -1)
-            fold = np.where(blocks[:, None] >= 0, blocks[:, None], fold)
-            trial.check_blackouts = blocks >= 0
+            K = main.params.A.shape[0]
+            fold, blackouts[k] = check_folds(trial.seen, blackout_checks)
             for f in range(FOLDS):
                 # parameters learned without the fold: under the full fit's own parameters the
                 # hidden entries were predicted by a model that had seen them (85_02's 810
@@ -418,7 +415,7 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
             refits = [(hide, results[i][1]) for i, hide in folds[k]]
             if meet_data:  # each check meets the data its refit kept, as the fills meet theirs
                 refits = [(hide, (meets_data(trial.data, trial.seen & ~hide, guess), var)) for hide, (guess, var) in refits]
-            _calibrate(fit, trial, refits)
+            _calibrate(fit, trial, refits, blackouts[k])
         fits.append(fit)
     return fits
 
@@ -449,7 +446,6 @@ class _Prepared:
         self.scale = float(np.std(X[seen])) or 1.0
         self.Z = np.where(seen, (X - self.centre) / self.scale, 0.0)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
-        self.check_blackouts = np.zeros(T, dtype=bool)  # frames the checks hide whole (blackout_blocks)
 
     def to_data(self, z_mean, z_var):
         z_mean = z_mean.copy()
@@ -460,17 +456,28 @@ class _Prepared:
         return X_fill * self.unit, X_var * self.unit ** 2
 
 
-def _calibrate(fit: TrialFit, trial: _Prepared, folds: list):
+def check_folds(seen: np.ndarray, blackout_checks: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """[T, D] the check fold (0..FOLDS-1) of every entry: blocks of the trial's typical gap
+    length, shifted from one marker to the next (so that at every frame a quarter of the markers
+    are hidden); with `blackout_checks`, the frames of blackout_blocks belong whole to their own
+    fold. And [T] those frames."""
+    T, D = seen.shape
+    group = np.arange(D) // 3 if D % 3 == 0 else np.arange(D)
+    fold = (np.arange(T)[:, None] // typical_gap(seen) + group[None, :]) % FOLDS
+    blocks = blackout_blocks(seen) if blackout_checks else np.full(T, -1)
+    return np.where(blocks[:, None] >= 0, blocks[:, None], fold), blocks >= 0
+
+
+def _calibrate(fit: TrialFit, trial: _Prepared, folds: list, check_blackouts: np.ndarray):
     """fit.checks from the folds' refitted predictions [(hide, (guess, guess_var))], and the sd
-    scale they give."""
+    scales they give (check_blackouts [T]: the frames the checks hid whole)."""
     data, seen = trial.data, trial.seen
     fit.checks = np.full(data.shape, np.nan)
-    z_scores = []
     # the sd is for the fills, so it is calibrated on the checks of the coordinates that have
     # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
     # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
     calibrated = (~seen).any(axis=0)
-    in_blackout = trial.check_blackouts[:, None]
+    in_blackout = check_blackouts[:, None]
     z_scores, z_blackouts = [], []
     for hide, (guess, guess_var) in folds:
         fit.checks[hide & seen] = guess[hide & seen]
@@ -485,12 +492,12 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list):
     # in a black-out the errors are heavier-tailed than a normal of that median (+-2 sd held
     # 78-89 % of the true values): there the scale matches the 95 % quantile of the black-out
     # checks' |z| to a normal's, the level of the +-2 sd band itself
-    fit.blackout_sd_scale = _scale(z_blackouts, BLACKOUT_QUANTILE) if trial.check_blackouts.any() else fit.sd_scale
+    fit.blackout_sd_scale = _scale(z_blackouts, BLACKOUT_QUANTILE) if check_blackouts.any() else fit.sd_scale
 
 
 def _scale(z_scores: list[np.ndarray], quantile: float) -> float:
     """The factor (at least 1) that brings the |z| quantile of the checks to a normal's."""
-    z = np.abs(np.concatenate(z_scores)) if z_scores else np.zeros(0)
+    z = np.abs(np.concatenate(z_scores))
     z = z[np.isfinite(z)]
     return max(1.0, float(np.quantile(z, quantile)) / scipy.stats.norm.ppf(0.5 + quantile / 2)) if z.size else 1.0
 
