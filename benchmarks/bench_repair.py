@@ -1,7 +1,7 @@
 """Speed and memory of the default `mocapfill repair`, as a user runs it (the command line in a
 subprocess, --validate and the plots on).
 
-    python benchmarks/bench_repair.py [--files 200] [--jobs 2] [--skip-long] [--skip-archive]
+    python benchmarks/bench_repair.py [--files 200] [--jobs 2] [--skip-long] [--skip-archive] [--out DIR]
 
 1. One long trial: the first 5000 frames and 41 markers of HDM_bd_05-01_01_120.c3d with realistic
    damage (`mask --ratio 0.5 --units-frac 0.2 --segment-seconds 2`). Prints the wall time of the
@@ -17,6 +17,7 @@ subprocess, --validate and the plots on).
    `jobs` copies of the archive's largest file (every worker holding the largest group at once).
    Memory bounded means the N-file peak does not grow with N: its ratio to the N/10-file peak,
    measured in the same run, is printed (it would be about 10 if the archive were held).
+With --out, what it printed goes to DIR/summary.md with the command and what produced it.
 """
 import argparse
 import os
@@ -34,9 +35,16 @@ import numpy as np
 from mocapfill import formats
 from mocapfill.damage import MaskOptions
 from mocapfill.damage import run as mask_run
+from mocapfill.report import provenance, write_result
 
 DATA = Path(__file__).resolve().parent.parent.parent / "shared" / "data"
 CLI = [sys.executable, "-m", "mocapfill.cli"]
+PRINTED: list[str] = []
+
+
+def say(line: str) -> None:
+    print(line, flush=True)
+    PRINTED.append(line)
 
 
 def tree_rss(root: int) -> int:
@@ -104,24 +112,24 @@ def long_trial(tmp: Path):
     mask_run([str(tmp / "long.c3d")], tmp / "masked", MaskOptions(ratio=0.5, units_frac=0.2, segment_seconds=2, seed=0))
     masked = tmp / "masked" / "long.c3d"
     r = formats.read(masked)
-    print(f"1. one trial: {r.frames} frames x {len(r.names)} markers at {r.rate:g} Hz, "
-          f"{100 * np.isnan(r.values).mean():.1f} % missing")
+    say(f"1. one trial: {r.frames} frames x {len(r.names)} markers at {r.rate:g} Hz, "
+        f"{100 * np.isnan(r.values).mean():.1f} % missing")
     default, _ = run_measured(["repair", str(masked), "-o", str(tmp / "d")])
     floor, _ = run_measured(["repair", str(masked), "-o", str(tmp / "i"), "--method", "interp"])
     pmm, _ = run_measured(["repair", str(masked), "-o", str(tmp / "p"), "--method", "pmm"])
     lds, _ = run_measured(["repair", str(masked), "-o", str(tmp / "l"), "--method", "lds"])
-    print(f"   default repair {default:.1f} s (target 60 s); same run: --method interp {floor:.1f} s "
-          f"(the floor), --method pmm {pmm:.1f} s; default / floor = {default / floor:.1f}")
-    print(f"   --method lds {lds:.1f} s = {lds / pmm:.1f} x pmm (target 5 x)")
+    say(f"   default repair {default:.1f} s (target 60 s); same run: --method interp {floor:.1f} s "
+        f"(the floor), --method pmm {pmm:.1f} s; default / floor = {default / floor:.1f}")
+    say(f"   --method lds {lds:.1f} s = {lds / pmm:.1f} x pmm (target 5 x)")
     mask_run([str(tmp / "long.c3d")], tmp / "heavy", MaskOptions(ratio=0.5, units_frac=1.0, segment_seconds=2, seed=0))
     heavy = tmp / "heavy" / "long.c3d"
     h = formats.read(heavy)
-    print(f"   every marker damaged: {100 * np.isnan(h.values).mean():.1f} % missing")
-    default, _ = run_measured(["repair", str(heavy), "-o", str(tmp / "hd")])
+    say(f"   every marker damaged: {100 * np.isnan(h.values).mean():.1f} % missing")
+    default, peak = run_measured(["repair", str(heavy), "-o", str(tmp / "hd")])
     floor, _ = run_measured(["repair", str(heavy), "-o", str(tmp / "hi"), "--method", "interp"])
     lds, _ = run_measured(["repair", str(heavy), "-o", str(tmp / "hl"), "--method", "lds"])
-    print(f"   default repair {default:.1f} s (target 60 s); same run: --method interp {floor:.1f} s, "
-          f"--method lds {lds:.1f} s")
+    say(f"   default repair {default:.1f} s (target 60 s), peak memory {peak / 2 ** 20:.0f} MB (its fill and "
+        f"validation fit side by side); same run: --method interp {floor:.1f} s, --method lds {lds:.1f} s")
 
 
 def archive(tmp: Path, count: int, jobs: int):
@@ -140,7 +148,7 @@ def archive(tmp: Path, count: int, jobs: int):
     files = sorted(clean.glob("*.c3d"))
     mask_run([str(f) for f in files], tmp / "archive", MaskOptions(ratio=0.5, units_frac=0.2, segment_seconds=2, seed=1))
     damaged = sorted((tmp / "archive").glob("*.c3d"))
-    print(f"2. archive: {count} damaged trials of 600-1200 frames, --jobs {jobs}")
+    say(f"2. archive: {count} damaged trials of 600-1200 frames, --jobs {jobs}")
     largest = max(damaged, key=lambda f: lengths[f.name])
     # the bound: `jobs` copies of the largest file with --jobs, so every worker holds the largest
     # group at once (plus the parent, which holds no recording)
@@ -156,11 +164,11 @@ def archive(tmp: Path, count: int, jobs: int):
     few_s, few = run_measured(["repair", *map(str, damaged[:tenth]), "-o", str(tmp / "few"), "--jobs", str(jobs)])
     all_s, peak = run_measured(["repair", *map(str, damaged), "-o", str(tmp / "all"), "--jobs", str(jobs)])
     mb = 1 / 2 ** 20
-    print(f"   {jobs} copies of the largest file ({lengths[largest.name]} frames), --jobs {jobs}: "
+    say(f"   {jobs} copies of the largest file ({lengths[largest.name]} frames), --jobs {jobs}: "
           f"{one * mb:.0f} MB peak, {one_s:.1f} s (every worker at the largest file once)")
-    print(f"   {tenth} files: {few * mb:.0f} MB peak, {few_s:.1f} s; {count} files: {peak * mb:.0f} MB peak, {all_s:.1f} s "
+    say(f"   {tenth} files: {few * mb:.0f} MB peak, {few_s:.1f} s; {count} files: {peak * mb:.0f} MB peak, {all_s:.1f} s "
           f"({all_s / count:.2f} s per file)")
-    print(f"   {count}-file peak / {tenth}-file peak = {peak / few:.2f} (holding every file would make it "
+    say(f"   {count}-file peak / {tenth}-file peak = {peak / few:.2f} (holding every file would make it "
           f"about {count / tenth:.0f}); {count}-file peak / the two-copy peak = {peak / bound:.2f}")
 
 
@@ -170,6 +178,7 @@ def main():
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--skip-long", action="store_true")
     ap.add_argument("--skip-archive", action="store_true")
+    ap.add_argument("--out", help="write what it prints to OUT/summary.md (docs/results/repair-speed)")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -177,6 +186,9 @@ def main():
             long_trial(tmp)
         if not args.skip_archive:
             archive(tmp, args.files, args.jobs)
+    if args.out:
+        write_result(args.out, "Repair speed and memory", "bench_repair.py", sys.argv[1:],
+                     provenance(["local", "interp", "pmm", "lds"]), ["```", *PRINTED, "```"])
 
 
 if __name__ == "__main__":

@@ -305,14 +305,9 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
     processing = pipeline.Processing() if method.single_trial else options.processing
 
     def fill(values, method=method):
-        # a joint method's fill, fitted at the internal rate, is made to meet the data at both
-        # ends of each gap; the single-trial methods are written as published
-        if use_cycles:
-            return _fill_cycles(recordings, values, method, seed, processing, spans)
         if across:
             return _fill_local_across(recordings, [values], method, spans)[0]
-        return pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
-                                 meet_data=not method.single_trial)
+        return _fill(recordings, values, method, seed, processing, spans if use_cycles else None)
 
     checks = [None] * len(recordings)
     if options.validate:
@@ -323,6 +318,12 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
         # damage) share their E steps (lds.fill_trials), with the numbers of one after the other
         with progress.stage("fill and validation fit"):
             filled, check = _fill_local_across(recordings, [[r.values for r in recordings], held_out], method, spans)
+    elif options.validate and _side_by_side(recordings, method):
+        # the fill and the validation fit in two processes, with the numbers of one after the other
+        with progress.stage("fill and validation fit"):
+            filled, check = parallel.side_by_side(_fill, [
+                (recordings, [r.values for r in recordings], method, seed, processing, spans if use_cycles else None),
+                (recordings, held_out, method.for_validation(), seed, processing, spans if use_cycles else None)])
     else:
         with progress.stage("fill"):
             filled = fill([r.values for r in recordings])
@@ -332,6 +333,33 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
     if options.validate:
         checks = [_validation(r, f, h) for r, f, h in zip(recordings, check.values, hidden)]
     return list(filled.values), (None if filled.sd is None else list(filled.sd)), pipeline.left_unfilled(filled), checks
+
+
+def _fill(recordings, values, method, seed, processing, spans=None) -> pipeline.Filled:
+    """One fit of a group's values (the data, or its copy with values held out), at module level
+    so that a process can run it. With `spans` (--cycles) a joint method fits the cycles. A joint
+    method's fill, fitted at the internal rate, is made to meet the data at both ends of each
+    gap; the single-trial methods are written as published."""
+    if spans is not None:
+        return _fill_cycles(recordings, values, method, seed, processing, spans)
+    return pipeline.complete(recordings, values, method, np.random.default_rng(seed), processing,
+                             meet_data=not method.single_trial)
+
+
+# a costly fit of at least this many values runs beside its validation fit (_side_by_side)
+SIDE_BY_SIDE_VALUES = 200_000
+
+
+def _side_by_side(recordings: list[Recording], method) -> bool:
+    """Whether the fill and the validation fit should run in two processes: the task has the
+    machine's cores (parallel.task_has_cores), the fit is long (Method.costly: a light-damage
+    `local` repair of a 5000-frame trial took 6.8 s so against 6.3 one after the other), the
+    group large enough to gain, and two fits fit in the memory available at once
+    (pipeline.check_memory's estimate, twice)."""
+    values = sum(r.values.size for r in recordings)
+    need = 2 * method.memory_factor * sum(r.values.nbytes for r in recordings)
+    return (values >= SIDE_BY_SIDE_VALUES and parallel.task_has_cores() and need <= pipeline.available_memory()
+            and method.costly([r.values for r in recordings]))
 
 
 def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.Filled]:

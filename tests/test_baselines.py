@@ -154,10 +154,12 @@ def random_chain(rng, T=6, B=3, K=4, full=False):
     return diag, off, rng.normal(size=(T, B, K))
 
 
-@pytest.mark.parametrize("full", [False, True])
-def test_gaussian_chain_smoother_against_the_dense_inverse(full):
+@pytest.mark.parametrize("full,K", [(False, 4), (True, 4), (False, gaussian_chain.LAPACK_K + 1),
+                                    (True, gaussian_chain.LAPACK_K + 1)])
+def test_gaussian_chain_smoother_against_the_dense_inverse(full, K):
+    """Both inverses: numpy's batched LU for small blocks, LAPACK's Cholesky-based from LAPACK_K."""
     rng = np.random.default_rng(0)
-    diag, off, rhs = random_chain(rng, full=full)
+    diag, off, rhs = random_chain(rng, K=K, full=full)
     T, B, K = rhs.shape
     mean, cov, cross, logdet = gaussian_chain.smooth(diag, off, rhs)
     full_cross = gaussian_chain.smooth(diag, off, rhs, full_cross=True)[2]
@@ -252,10 +254,13 @@ def test_equal_seeds_equal_fits(name):
     assert a.trace == b.trace and len(a.trace) >= 1
 
 
-def test_gaussian_chain_smoother_split_in_two_threads_gives_the_same_bits():
-    """A task alone in its process smooths its chains in two threads (parallel.task_has_cores):
-    the numbers are those of one thread, to the bit, so a repair does not depend on --jobs."""
+def test_gaussian_chain_smoother_split_in_two_threads_gives_the_same_bits(monkeypatch):
+    """A task alone in its process smooths its chains in two threads (parallel.task_has_cores)
+    where the inverse is numpy's (here: as without SciPy's LAPACK pointers): the numbers are those
+    of one thread, to the bit, so a repair does not depend on --jobs."""
     from mocapfill import parallel
+    from mocapfill.methods import spd
+    monkeypatch.setattr(spd, "lapack_available", lambda: False)
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("one core: nothing is split")
     rng = np.random.default_rng(3)

@@ -238,3 +238,35 @@ def test_black_out_checks_hide_whole_frames_like_the_black_outs():
     seen[:] = True
     seen[::2] = False  # black-outs on half the frames: the checks still hide at most a quarter
     assert np.mean(lds.blackout_blocks(seen) >= 0) <= lds.BLACKOUT_SHARE
+
+
+def test_the_fill_and_its_validation_fit_side_by_side_write_the_same_bytes(tmp_path, monkeypatch):
+    """A costly fit (Method.costly: lds) runs beside its --validate fit in two processes when the
+    task has the machine's cores (repair._side_by_side): the files written are those of one after
+    the other, to the byte."""
+    import json
+    import os
+
+    from click.testing import CliRunner
+
+    from mocapfill import parallel, repair
+    from mocapfill.cli import main
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one core: nothing runs side by side")
+
+    def invoke(*args):
+        result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+        assert result.exit_code == 0, result.output
+    invoke("mask", fixture("hdm_mm_200.c3d"), "-o", tmp_path / "masked", "--ratio", "0.3", "--seed", "0")
+    masked = tmp_path / "masked" / "hdm_mm_200.c3d"
+    calls = []
+    original = parallel.side_by_side
+    monkeypatch.setattr(parallel, "side_by_side", lambda func, tasks: calls.append(func) or original(func, tasks))
+    outputs = {}
+    for mode, least in (("apart", 0), ("in turn", 10 ** 12)):
+        monkeypatch.setattr(repair, "SIDE_BY_SIDE_VALUES", least)
+        invoke("repair", masked, "-o", tmp_path / mode, "--method", "lds", "--param", "max_iter=5")
+        outputs[mode] = [(tmp_path / mode / name).read_bytes() for name in ("hdm_mm_200.c3d", "hdm_mm_200.uncertainty.h5")]
+        outputs[mode].append(json.loads((tmp_path / mode / "report.json").read_text())["files"][0]["validation"])
+    assert calls == [repair._fill]  # the first repair only
+    assert outputs["apart"] == outputs["in turn"]

@@ -95,6 +95,12 @@ class Method:
     def _fit(self, Y: np.ndarray, rng: np.random.Generator, context: FitContext) -> Completion:  # pragma: no cover
         raise NotImplementedError
 
+    def costly(self, values: list[np.ndarray]) -> bool:
+        """Whether fitting these trials' values ([frames, columns] each, NaN where missing) takes
+        long enough that `repair` runs the fill and its validation fit in two processes, whose
+        start costs about 2 s: by default a joint method's fits do."""
+        return not self.single_trial
+
     def for_validation(self) -> "Method":
         """The method as `repair --validate` fits it a second time, only to score the fills of
         hidden values: itself, unless it computes something besides its fills that the score

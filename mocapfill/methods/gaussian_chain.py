@@ -37,7 +37,7 @@ def _mv(M, x):
     """M x for M [B, K, K], x [B, K], each row's sum in a fixed order: BLAS's matrix-vector
     kernels sum in an order that depends on where the numbers lie in memory, so a chain smoothed
     beside others (two threads, lds.run_em) got other last bits than alone."""
-    return (M * x[..., None, :]).sum(axis=-1)
+    return np.einsum("...ij,...j->...i", M, x)
 
 
 def _right(X, off):
@@ -71,6 +71,29 @@ def _forward(diag, offdiag, rhs):
     return P, chol, g, logdet, PJ
 
 
+def _forward_inverses(diag, offdiag, rhs):
+    """_forward for the smoother: S_t^-1 (both triangles) without the Cholesky factors, g_t,
+    log|J| and S_t^-1 J_(t,t+1). Each S_t is inverted in place from its Cholesky factor
+    (spd.invert, dpotrf + dpotri: half the time of numpy's cholesky and LU inverse at K = 27;
+    it reads the upper triangle, so S_t need not be symmetrised first)."""
+    from .spd import invert
+    T = diag.shape[0]
+    P = np.empty(diag.shape)   # S_t^-1, each step's blocks contiguous for LAPACK
+    PJ = np.empty((max(T - 1, 0),) + diag.shape[1:])
+    g = np.empty(rhs.shape)
+    logdet = np.zeros(diag.shape[1])
+    for t in range(T):
+        if t:
+            PJ[t - 1] = _right(P[t - 1], offdiag)
+            np.subtract(diag[t], _left(offdiag, PJ[t - 1]), out=P[t])
+            g[t] = rhs[t] - _mv(PJ[t - 1].transpose(0, 2, 1), g[t - 1])
+        else:
+            P[0] = diag[0]
+            g[0] = rhs[0]
+        logdet += invert(P[t])
+    return P, g, logdet, PJ
+
+
 def _coupled(offdiag, x):
     """J_(t,t+1) x_(t+1) for x [B, K]."""
     if offdiag.ndim == 2:
@@ -82,9 +105,14 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
     """Means [T, B, K], marginal covariances [T, B, K, K], the diagonals of Cov(x_t, x_(t+1))
     [T-1, B, K] (with `full_cross` the whole blocks [T-1, B, K, K]) and log|J| [B].
 
-    The B chains are independent: with B >= 2 and blocks of K >= SPLIT_K they run in two threads
-    of B/2 each (spd.two_threads: numpy's batched inverse and products release the GIL), with
-    the same result."""
+    Blocks of K >= LAPACK_K are inverted one by one from their Cholesky factors
+    (_forward_inverses); smaller ones by numpy's batched LU (_forward), whose B chains, being
+    independent, run in two threads of B/2 each (spd.two_threads: numpy's batched inverse and
+    products release the GIL) with the same result. The per-matrix LAPACK calls are not split:
+    in two threads they spend the time gained handing the GIL over (a 5000-frame trial's E step
+    at K = 27: 0.16 s in one thread, 0.17 in two, where numpy's inverse took 0.28 and 0.17).
+    Without a thread split, a repair's fill and its validation fit run side by side in two
+    processes instead (repair._fit_group)."""
     T, B = diag.shape[:2]
     K = rhs.shape[2]
     mean = np.empty_like(rhs)
@@ -92,26 +120,36 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
     cross = np.empty((max(T - 1, 0),) + (diag.shape[1:] if full_cross else rhs.shape[1:]))
     logdet = np.empty(B)
 
+    from .spd import lapack_available, two_threads
+    by_lapack = K >= LAPACK_K and lapack_available()
+
     def work(part):
         off = offdiag[part]
-        P, _, g, logdet[part], PJ = _forward(diag[:, part], off, rhs[:, part])
+        if by_lapack:
+            P, g, logdet[part], PJ = _forward_inverses(diag[:, part], off, rhs[:, part])
+        else:
+            P, _, g, logdet[part], PJ = _forward(diag[:, part], off, rhs[:, part])
         m, c = mean[:, part], cov[:, part]
         Pg = _mv(P.reshape(-1, K, K), g.reshape(-1, K)).reshape(g.shape)  # S_t^-1 g_t, every t at once
         m[T - 1] = Pg[T - 1]
         c[T - 1] = P[T - 1]
+        gain_cov = np.empty(P.shape[1:])  # -Cov(x_t, x_(t+1)) = S_t^-1 J_(t,t+1) Cov(x_(t+1))
         for t in range(T - 2, -1, -1):
             # the smoother gain is -S_t^-1 J_(t,t+1) = -PJ[t]: the signs cancel in c[t]
             m[t] = Pg[t] - _mv(PJ[t], m[t + 1])
-            C = PJ[t] @ c[t + 1]                     # -Cov(x_t, x_(t+1))
-            c[t] = P[t] + C @ PJ[t].transpose(0, 2, 1)
-            cross[t, part] = -C if full_cross else -np.einsum("bkk->bk", C)
+            np.matmul(PJ[t], c[t + 1], out=gain_cov)
+            np.add(P[t], gain_cov @ PJ[t].transpose(0, 2, 1), out=c[t])
+            if full_cross:
+                np.negative(gain_cov, out=cross[t, part])
+            else:
+                cross[t, part] = -np.einsum("bkk->bk", gain_cov)
 
-    from .spd import two_threads
-    two_threads(work, B, min_split=2 if K >= SPLIT_K else B + 1)
+    two_threads(work, B, min_split=B + 1 if by_lapack or K < SPLIT_K else 2)
     return mean, cov, cross, logdet
 
 
-SPLIT_K = 12  # smaller blocks: a step's numpy calls are too short for two threads to gain
+SPLIT_K = 12   # smaller blocks: a step's numpy calls are too short for two threads to gain
+LAPACK_K = 10  # from here spd.invert (dpotrf + dpotri) beats numpy's cholesky + inv: 3.7 against 6.2 us at K = 12
 
 
 def sample(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, rng: np.random.Generator) -> np.ndarray:

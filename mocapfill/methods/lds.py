@@ -144,7 +144,8 @@ def _information(p: LDSParams, Y: np.ndarray, seen: np.ndarray, groups: MaskGrou
     b = (w * resid) @ p.C                                    # [T, B, K]
     Qi, V0i = _inv(p.Q), _inv(p.V0)
     AtQi = p.A.T @ Qi
-    diag = G + Qi
+    diag = G  # in place: one [T, B, K, K] array less to allocate each E step
+    diag += Qi
     diag[0] += V0i - Qi
     diag[:-1] += AtQi @ p.A
     rhs = b.copy()
@@ -175,7 +176,9 @@ def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float,
     K = mean.shape[2]
     n_rows = T * B
     flat_mean = mean.reshape(n_rows, K)
-    second = (cov + mean[..., :, None] * mean[..., None, :]).reshape(n_rows, K * K)  # E[x_t x_t^T]
+    second = mean[..., :, None] * mean[..., None, :]                     # E[x_t x_t^T], in place
+    second += cov
+    second = second.reshape(n_rows, K * K)
     m0 = mean[0].mean(axis=0)
     spread = mean[0] - m0
     V0 = _sym(cov[0].mean(axis=0) + spread.T @ spread / B) + 1e-9 * np.eye(K)
@@ -569,6 +572,9 @@ class LDS(Method):
         self.state_dim, self.max_iter, self.tol, self.frame = int(state_dim), int(max_iter), float(tol), frame
         self.chunk_frames = int(chunk_frames)
         self.calibrate = bool(calibrate)
+
+    def costly(self, values):
+        return True  # EM: a hundred passes over the trial
 
     def for_validation(self) -> "LDS":
         # the checks calibrate the sd only (fill_trial): the fills, all that --validate scores, are

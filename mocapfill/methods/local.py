@@ -928,6 +928,11 @@ class Local(Method):
                                 f"neighbours observed throughout them and no PCA neighbourhood")
         return Completion(mean=mean, variance=var, info=info)
 
+    def costly(self, values):
+        # the neighbour-based fill takes seconds; under heavy damage the trial's LDS, minutes
+        return self.dynamics == "on" or (self.dynamics == "auto" and any(
+            v.shape[1] % 3 == 0 and heavily_damaged(v) for v in values))
+
     def fill_trial(self, X: np.ndarray, across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
         """local_fill of one marker trial (data units) with this method's settings; `across`:
         predictions from other repetitions (see local_fill). Under heavy damage (or with

@@ -118,6 +118,27 @@ def factor_solve_invert(mats: np.ndarray, rhs: np.ndarray, starts: np.ndarray, c
     return logdet
 
 
+def invert(mats: np.ndarray, use_lapack: bool = True) -> np.ndarray:
+    """In place, every SPD matrix mats[x] (C-ordered [n, K, K], upper triangle read) becomes its
+    inverse, both triangles written. Returns log|A| per matrix. factor_solve_invert without
+    right-hand sides (dpotrf + dpotri): at K = 27 about 8 us a matrix where numpy's cholesky (for
+    the log-determinant) and LU inverse took 17. Raises np.linalg.LinAlgError for a matrix that
+    is not positive definite."""
+    if mats.ndim != 3 or mats.shape[1] != mats.shape[2]:
+        raise ValueError(f"invert: mats must be [n, K, K], not {mats.shape}")
+    n, K = mats.shape[:2]
+    none = np.zeros(n, dtype=np.intp)
+    logdet = factor_solve_invert(mats, np.empty((0, K)), none, none, use_lapack)
+    lower = _lower_indices(K)
+    mats[:, lower[0], lower[1]] = mats[:, lower[1], lower[0]]  # LAPACK wrote the upper triangle only
+    return logdet
+
+
+@functools.cache
+def _lower_indices(K: int):
+    return np.tril_indices(K, -1)
+
+
 def _check_rows(name: str, rhs: np.ndarray, K: int, starts, counts, n: int) -> None:
     """Every shape the LAPACK loops would trust: without this a short array is written past its
     end by the ctypes path (the numpy path raises)."""
