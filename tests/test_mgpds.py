@@ -302,6 +302,24 @@ def test_spd_factor_solve_invert_against_dense(use_lapack):
 
 
 @pytest.mark.parametrize("use_lapack", [True, False])
+def test_spd_invert_against_dense(use_lapack):
+    """spd.invert (the LDS chain's inverse): both triangles of the inverse from the upper one
+    (garbage below), the log-determinants, and a clear error for a matrix not positive definite."""
+    from mocapfill.methods import spd
+    rng = np.random.default_rng(9)
+    A = rng.normal(size=(5, 12, 15))
+    prec = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(12)
+    mats = np.triu(prec) + np.tril(rng.normal(size=prec.shape), -1)
+    logdet = spd.invert(mats, use_lapack=use_lapack)
+    np.testing.assert_allclose(mats, np.linalg.inv(prec), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(logdet, np.linalg.slogdet(prec)[1], rtol=1e-12)
+    bad = prec.copy()
+    bad[3] -= 2 * np.linalg.eigvalsh(bad[3]).max() * np.eye(12)
+    with pytest.raises(np.linalg.LinAlgError):
+        spd.invert(bad, use_lapack=use_lapack)
+
+
+@pytest.mark.parametrize("use_lapack", [True, False])
 def test_spd_gaussian_moments_against_dense(use_lapack):
     """spd.gaussian_moments (one pass per matrix: unpack, shift, factor, solve, invert, outer
     products, repack) against numpy: rows sharing a precision, a precision owning no row, rows

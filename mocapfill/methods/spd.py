@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import itertools
 
 import numpy as np
 
@@ -97,6 +98,12 @@ def factor_solve_invert(mats: np.ndarray, rhs: np.ndarray, starts: np.ndarray, c
     routines = _routines() if use_lapack else None
     if routines is None:
         return _numpy_factor_solve_invert(mats, rhs, starts, counts)
+    return _lapack_factor_solve_invert(routines, mats, rhs, zip(starts.tolist(), counts.tolist()))
+
+
+def _lapack_factor_solve_invert(routines, mats, rhs, rows) -> np.ndarray:
+    """factor_solve_invert's LAPACK loop, its arguments checked; rows: (start, count) per matrix."""
+    n, K = mats.shape[:2]
     posv, potri = routines["dposv"], routines["dpotri"]
     order, info, nrhs = ctypes.c_int(K), ctypes.c_int(0), ctypes.c_int(0)
     k, i, m = ctypes.byref(order), ctypes.byref(info), ctypes.byref(nrhs)
@@ -106,7 +113,7 @@ def factor_solve_invert(mats: np.ndarray, rhs: np.ndarray, starts: np.ndarray, c
     # dposv factors and solves in one call, dpotri inverts from the factor: two calls per matrix,
     # each a GIL hand-over between the two threads (three calls: the iteration 7 % slower)
     matrix, vectors = ctypes.c_void_p(), ctypes.c_void_p()
-    for x, (start, count) in enumerate(zip(starts.tolist(), counts.tolist())):
+    for x, (start, count) in enumerate(rows):
         nrhs.value, matrix.value, vectors.value = count, base + x * step, rhs_base + start * row
         posv(uplo, k, m, matrix, k, vectors, k, i)
         if info.value != 0:
@@ -127,11 +134,20 @@ def invert(mats: np.ndarray, use_lapack: bool = True) -> np.ndarray:
     if mats.ndim != 3 or mats.shape[1] != mats.shape[2]:
         raise ValueError(f"invert: mats must be [n, K, K], not {mats.shape}")
     n, K = mats.shape[:2]
-    none = np.zeros(n, dtype=np.intp)
-    logdet = factor_solve_invert(mats, np.empty((0, K)), none, none, use_lapack)
+    routines = _routines() if use_lapack else None
+    if not mats.flags.c_contiguous or mats.dtype != np.float64:
+        raise ValueError("invert needs a C-contiguous float64 array")
+    if routines is None:
+        none = np.zeros(n, dtype=np.intp)
+        return _numpy_factor_solve_invert(mats, np.empty((0, K)), none, none)
+    # no right-hand sides: the checks of factor_solve_invert were most of a 1-matrix call (48 us)
+    logdet = _lapack_factor_solve_invert(routines, mats, _NO_RHS, itertools.repeat((0, 0), n))
     lower = _lower_indices(K)
     mats[:, lower[0], lower[1]] = mats[:, lower[1], lower[0]]  # LAPACK wrote the upper triangle only
     return logdet
+
+
+_NO_RHS = np.zeros(1)  # a valid pointer for dposv with no right-hand sides (never read)
 
 
 @functools.cache
