@@ -246,9 +246,9 @@ def available_memory() -> int:
 
 
 def check_memory(recordings: list[Recording], method) -> None:
-    """Refuse a fit whose working memory (method.memory_factor x the values) would not fit in the
-    memory available now, before anything large is allocated."""
-    need = method.memory_factor * sum(r.values.nbytes for r in recordings)
+    """Refuse a fit whose working memory (method.fit_memory) would not fit in the memory
+    available now, before anything large is allocated."""
+    need = method.fit_memory([r.values for r in recordings])
     have = available_memory()
     if need > have:
         names = ", ".join(r.path for r in recordings[:3]) + (" ..." if len(recordings) > 3 else "")

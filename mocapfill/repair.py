@@ -355,9 +355,9 @@ def _side_by_side(recordings: list[Recording], method) -> bool:
     machine's cores (parallel.task_has_cores), the fit is long (Method.costly: a light-damage
     `local` repair of a 5000-frame trial took 6.8 s so against 6.3 one after the other), the
     group large enough to gain, and two fits fit in the memory available at once
-    (pipeline.check_memory's estimate, twice)."""
+    (Method.fit_memory, twice: the heavy-damage repair of a 5000-frame trial peaked at 1.35 GB)."""
     values = sum(r.values.size for r in recordings)
-    need = 2 * method.memory_factor * sum(r.values.nbytes for r in recordings)
+    need = 2 * method.fit_memory([r.values for r in recordings])
     return (values >= SIDE_BY_SIDE_VALUES and parallel.task_has_cores() and need <= pipeline.available_memory()
             and method.costly([r.values for r in recordings]))
 

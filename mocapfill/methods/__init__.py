@@ -95,6 +95,11 @@ class Method:
     def _fit(self, Y: np.ndarray, rng: np.random.Generator, context: FitContext) -> Completion:  # pragma: no cover
         raise NotImplementedError
 
+    def fit_memory(self, values: list[np.ndarray]) -> int:
+        """Bytes a fit of these trials' values ([frames, columns] each) may need at its peak:
+        memory_factor times the values, unless the method knows better."""
+        return int(self.memory_factor * sum(v.nbytes for v in values))
+
     def costly(self, values: list[np.ndarray]) -> bool:
         """Whether fitting these trials' values ([frames, columns] each, NaN where missing) takes
         long enough that `repair` runs the fill and its validation fit in two processes, whose

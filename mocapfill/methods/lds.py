@@ -45,6 +45,7 @@ from . import Completion, Method, gaussian_chain
 LOG_2PI = np.log(2.0 * np.pi)
 NOISE_FLOOR = 1e-6  # r_d >= this times the data's variance (a coordinate explained exactly: r -> 0)
 MAX_CHUNKS = 32     # pieces EM learns from at once (fit_lds): beyond, the batched steps gain little
+MAX_STATE_DIM = 32  # the state dimension chosen from the trial's variance (initial) is at most this
 
 
 @dataclasses.dataclass
@@ -220,7 +221,7 @@ def initial(Y: np.ndarray, seen: np.ndarray, K: int | None, floor: float) -> LDS
     U, s, Vt = np.linalg.svd(Z - mu, full_matrices=False)
     if K is None:
         share = np.cumsum(s ** 2) / max((s ** 2).sum(), 1e-300)
-        K = int(min(np.searchsorted(share, 0.995) + 1, 32, D, max(T - 1, 1)))
+        K = int(min(np.searchsorted(share, 0.995) + 1, MAX_STATE_DIM, D, max(T - 1, 1)))
     K = max(1, min(K, len(s)))
     C = Vt[:K].T
     x = (Z - mu) @ C
@@ -423,6 +424,18 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     return fits
 
 
+def chain_memory(frames: int, columns: int, state_dim: int | None = None) -> int:
+    """Bytes of one trial's LDS fit at its peak: about CHAIN_ARRAYS arrays of [frames, K, K] (the E
+    step's blocks, inverses, gains, covariances and lag-one covariances, the M step's moments),
+    K at its largest (MAX_STATE_DIM) unless fixed. A 5000-frame trial of 41 markers (K = 27)
+    peaked at about 600 MB in one process."""
+    K = min(state_dim or MAX_STATE_DIM, columns)
+    return CHAIN_ARRAYS * frames * K * K * 8
+
+
+CHAIN_ARRAYS = 12
+
+
 def meets_data(data: np.ndarray, seen: np.ndarray, values: np.ndarray) -> np.ndarray:
     """`values` [T, D] with each gap of `seen` (per coordinate) shifted by the model's residual
     (data - values) at the frames around it, interpolated linearly across it (held at a trial
@@ -575,6 +588,9 @@ class LDS(Method):
 
     def costly(self, values):
         return True  # EM: a hundred passes over the trial
+
+    def fit_memory(self, values):
+        return super().fit_memory(values) + sum(chain_memory(len(v), v.shape[1], self.state_dim or None) for v in values)
 
     def for_validation(self) -> "LDS":
         # the checks calibrate the sd only (fill_trial): the fills, all that --validate scores, are

@@ -928,10 +928,18 @@ class Local(Method):
                                 f"neighbours observed throughout them and no PCA neighbourhood")
         return Completion(mean=mean, variance=var, info=info)
 
+    def _wants_dynamics(self, X: np.ndarray) -> bool:
+        """Whether a marker trial X [frames, 3M] gets the trial's LDS as a predictor."""
+        return X.shape[1] % 3 == 0 and (self.dynamics == "on" or (self.dynamics == "auto" and heavily_damaged(X)))
+
+    def fit_memory(self, values):
+        from .lds import chain_memory
+        return super().fit_memory(values) + sum(chain_memory(len(v), v.shape[1]) for v in values
+                                                if self._wants_dynamics(v))
+
     def costly(self, values):
         # the neighbour-based fill takes seconds; under heavy damage the trial's LDS, minutes
-        return self.dynamics == "on" or (self.dynamics == "auto" and any(
-            v.shape[1] % 3 == 0 and heavily_damaged(v) for v in values))
+        return any(self._wants_dynamics(v) for v in values)
 
     def fill_trial(self, X: np.ndarray, across: tuple[np.ndarray, np.ndarray] | None = None) -> LocalFill:
         """local_fill of one marker trial (data units) with this method's settings; `across`:
@@ -945,7 +953,7 @@ class Local(Method):
         from .lds import fill_trials as lds_fill_trials
         acrosses = acrosses or [None] * len(Xs)
         heavy = [heavily_damaged(X) for X in Xs]
-        wanted = [self.dynamics == "on" or (self.dynamics == "auto" and h) for h in heavy]
+        wanted = [self._wants_dynamics(X) for X in Xs]
         fits = iter(lds_fill_trials([X for X, w in zip(Xs, wanted) if w], checks=True) if any(wanted) else [])
         out = []
         for X, across, h, w in zip(Xs, acrosses, heavy, wanted):
