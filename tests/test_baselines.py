@@ -4,7 +4,6 @@ Each: the bound never decreases across its closed-form updates, each closed-form
 coordinate maximum (perturbing its result lowers the bound), recovery of data drawn from the
 model's own generative process, equal seeds give equal fits. (Their only gradients, those of the
 time-GP hyper-parameter objective, are checked in test_mgpds.py.)"""
-import os
 
 import numpy as np
 import pytest
@@ -252,28 +251,3 @@ def test_equal_seeds_equal_fits(name):
     np.testing.assert_array_equal(a.mean, b.mean)
     np.testing.assert_array_equal(a.variance, b.variance)
     assert a.trace == b.trace and len(a.trace) >= 1
-
-
-def test_gaussian_chain_smoother_split_in_two_threads_gives_the_same_bits(monkeypatch):
-    """A task alone in its process smooths its chains in two threads (parallel.task_has_cores)
-    where the inverse is numpy's (here: as without SciPy's LAPACK pointers): the numbers are those
-    of one thread, to the bit, so a repair does not depend on --jobs."""
-    from mocapfill import parallel
-    from mocapfill.methods import spd
-    monkeypatch.setattr(spd, "lapack_available", lambda: False)
-    if len(os.sched_getaffinity(0)) < 2:
-        pytest.skip("one core: nothing is split")
-    rng = np.random.default_rng(3)
-    T, B, K = 30, 6, gaussian_chain.SPLIT_K + 2
-    M = rng.normal(size=(T, B, K, K))
-    diag = M @ M.swapaxes(-1, -2) + 2 * K * np.eye(K)
-    off = np.broadcast_to(0.3 * rng.normal(size=(K, K)), (B, K, K))
-    rhs = rng.normal(size=(T, B, K))
-
-    def run():
-        return parallel.task_has_cores(), gaussian_chain.smooth(diag, off, rhs, full_cross=True)
-    split, alone = parallel._call(run, (), alone=True)
-    unsplit, shared = parallel._call(run, (), alone=False)
-    assert split and not unsplit
-    for a, b in zip(alone, shared):
-        assert np.array_equal(a, b)

@@ -36,7 +36,7 @@ def _left(off, X):
 def _mv(M, x):
     """M x for M [B, K, K], x [B, K], each row's sum in a fixed order: BLAS's matrix-vector
     kernels sum in an order that depends on where the numbers lie in memory, so a chain smoothed
-    beside others (two threads, lds.run_em) got other last bits than alone."""
+    beside others (lds.run_em's batched E steps) got other last bits than alone."""
     return np.einsum("...ij,...j->...i", M, x)
 
 
@@ -106,13 +106,12 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
     [T-1, B, K] (with `full_cross` the whole blocks [T-1, B, K, K]) and log|J| [B].
 
     Blocks of K >= LAPACK_K are inverted one by one from their Cholesky factors
-    (_forward_inverses); smaller ones by numpy's batched LU (_forward), whose B chains, being
-    independent, run in two threads of B/2 each (spd.two_threads: numpy's batched inverse and
-    products release the GIL) with the same result. The per-matrix LAPACK calls are not split:
-    in two threads they spend the time gained handing the GIL over (a 5000-frame trial's E step
-    at K = 27: 0.16 s in one thread, 0.17 in two, where numpy's inverse took 0.28 and 0.17).
-    Without a thread split, a repair's fill and its validation fit run side by side in two
-    processes instead (repair._fit_group)."""
+    (_forward_inverses), smaller ones by numpy's batched LU (_forward). One thread: split in two
+    threads, the per-matrix LAPACK calls spend the time gained handing the GIL over (a
+    5000-frame trial's E step at K = 27: 0.16 s in one thread, 0.17 in two), and so does numpy's
+    path with its einsum products (benchmarks/bench_lds_chain.py: 0.24 s in one, 0.32 in two).
+    A repair runs its fill and its validation fit side by side in two processes instead
+    (repair._side_by_side)."""
     T, B = diag.shape[:2]
     K = rhs.shape[2]
     mean = np.empty_like(rhs)
@@ -120,7 +119,7 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
     cross = np.empty((max(T - 1, 0),) + (diag.shape[1:] if full_cross else rhs.shape[1:]))
     logdet = np.empty(B)
 
-    from .spd import lapack_available, two_threads
+    from .spd import lapack_available
     by_lapack = K >= LAPACK_K and lapack_available()
 
     def work(part):
@@ -144,11 +143,10 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
             else:
                 cross[t, part] = -np.einsum("bkk->bk", gain_cov)
 
-    two_threads(work, B, min_split=B + 1 if by_lapack or K < SPLIT_K else 2)
+    work(slice(0, B))
     return mean, cov, cross, logdet
 
 
-SPLIT_K = 12   # smaller blocks: a step's numpy calls are too short for two threads to gain
 LAPACK_K = 10  # from here spd.invert (dpotrf + dpotri) beats numpy's cholesky + inv: 3.7 against 6.2 us at K = 12
 
 
