@@ -299,7 +299,7 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
         sds = None if any(p[1] is None for p in parts.values()) else [parts[g][1][i] for g, i in order]
         note = "; ".join(dict.fromkeys(p[2] for p in parts.values() if p[2])) or None
         return values, sds, note, [parts[g][3][i] for g, i in order]
-    use_cycles = spans is not None and not method.single_trial
+    fit_spans = None if method.single_trial else spans  # a joint method fits the cycles
     across = spans is not None and options.method == "local" and recordings[0].kind == "markers"
     # a single-trial method (pmm, kalman, spline) sees each file whole, at its native rate
     processing = pipeline.Processing() if method.single_trial else options.processing
@@ -307,7 +307,7 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
     def fill(values, method=method):
         if across:
             return _fill_local_across(recordings, [values], method, spans)[0]
-        return _fill(recordings, values, method, seed, processing, spans if use_cycles else None)
+        return _fill(recordings, values, method, seed, processing, fit_spans)
 
     checks = [None] * len(recordings)
     if options.validate:
@@ -322,8 +322,8 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
         # the fill and the validation fit in two processes, with the numbers of one after the other
         with progress.stage("fill and validation fit"):
             filled, check = parallel.side_by_side(_fill, [
-                (recordings, [r.values for r in recordings], method, seed, processing, spans if use_cycles else None),
-                (recordings, held_out, method.for_validation(), seed, processing, spans if use_cycles else None)])
+                (recordings, [r.values for r in recordings], method, seed, processing, fit_spans),
+                (recordings, held_out, method.for_validation(), seed, processing, fit_spans)])
     else:
         with progress.stage("fill"):
             filled = fill([r.values for r in recordings])
@@ -356,10 +356,9 @@ def _side_by_side(recordings: list[Recording], method) -> bool:
     `local` repair of a 5000-frame trial took 6.8 s so against 6.3 one after the other), the
     group large enough to gain, and two fits fit in the memory available at once
     (Method.fit_memory, twice: the heavy-damage repair of a 5000-frame trial peaked at 1.35 GB)."""
-    values = sum(r.values.size for r in recordings)
-    need = 2 * method.fit_memory([r.values for r in recordings])
-    return (values >= SIDE_BY_SIDE_VALUES and parallel.task_has_cores() and need <= pipeline.available_memory()
-            and method.costly([r.values for r in recordings]))
+    values = [r.values for r in recordings]
+    return (sum(v.size for v in values) >= SIDE_BY_SIDE_VALUES and parallel.task_has_cores()
+            and 2 * method.fit_memory(values) <= pipeline.available_memory() and method.costly(values))
 
 
 def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.Filled]:

@@ -243,16 +243,14 @@ def test_black_out_checks_hide_whole_frames_like_the_black_outs():
 def test_the_fill_and_its_validation_fit_side_by_side_write_the_same_bytes(tmp_path, monkeypatch):
     """A costly fit (Method.costly: lds) runs beside its --validate fit in two processes when the
     task has the machine's cores (repair._side_by_side): the files written are those of one after
-    the other, to the byte."""
+    the other, to the byte. (On a one-core machine the two processes take turns on it.)"""
     import json
-    import os
 
     from click.testing import CliRunner
 
     from mocapfill import parallel, repair
     from mocapfill.cli import main
-    if len(os.sched_getaffinity(0)) < 2:
-        pytest.skip("one core: nothing runs side by side")
+    monkeypatch.setattr(parallel, "task_has_cores", lambda: True)
 
     def invoke(*args):
         result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)

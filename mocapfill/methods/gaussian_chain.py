@@ -106,10 +106,10 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
     [T-1, B, K] (with `full_cross` the whole blocks [T-1, B, K, K]) and log|J| [B].
 
     Blocks of K >= LAPACK_K are inverted one by one from their Cholesky factors
-    (_forward_inverses), smaller ones by numpy's batched LU (_forward). One thread: split in two
-    threads, the per-matrix LAPACK calls spend the time gained handing the GIL over (a
-    5000-frame trial's E step at K = 27: 0.16 s in one thread, 0.17 in two), and so does numpy's
-    path with its einsum products (benchmarks/bench_lds_chain.py: 0.24 s in one, 0.32 in two).
+    (_forward_inverses), smaller ones by numpy's batched LU (_forward). In one thread: split in
+    two, the per-matrix LAPACK calls spend the time gained handing the GIL over (a 5000-frame
+    trial's E step at K = 27: 0.16 s in one thread, 0.17 in two), and numpy's path with its
+    einsum products gains nothing either (benchmarks/bench_lds_chain.py: 0.265 s against 0.266).
     A repair runs its fill and its validation fit side by side in two processes instead
     (repair._side_by_side)."""
     T, B = diag.shape[:2]
@@ -117,33 +117,27 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
     mean = np.empty_like(rhs)
     cov = np.empty_like(diag)
     cross = np.empty((max(T - 1, 0),) + (diag.shape[1:] if full_cross else rhs.shape[1:]))
-    logdet = np.empty(B)
 
     from .spd import lapack_available
     by_lapack = K >= LAPACK_K and lapack_available()
 
-    def work(part):
-        off = offdiag[part]
-        if by_lapack:
-            P, g, logdet[part], PJ = _forward_inverses(diag[:, part], off, rhs[:, part])
+    if by_lapack:
+        P, g, logdet, PJ = _forward_inverses(diag, offdiag, rhs)
+    else:
+        P, _, g, logdet, PJ = _forward(diag, offdiag, rhs)
+    Pg = _mv(P.reshape(-1, K, K), g.reshape(-1, K)).reshape(g.shape)  # S_t^-1 g_t, every t at once
+    mean[T - 1] = Pg[T - 1]
+    cov[T - 1] = P[T - 1]
+    gain_cov = np.empty(P.shape[1:])  # -Cov(x_t, x_(t+1)) = S_t^-1 J_(t,t+1) Cov(x_(t+1))
+    for t in range(T - 2, -1, -1):
+        # the smoother gain is -S_t^-1 J_(t,t+1) = -PJ[t]: the signs cancel in cov[t]
+        mean[t] = Pg[t] - _mv(PJ[t], mean[t + 1])
+        np.matmul(PJ[t], cov[t + 1], out=gain_cov)
+        np.add(P[t], gain_cov @ PJ[t].transpose(0, 2, 1), out=cov[t])
+        if full_cross:
+            np.negative(gain_cov, out=cross[t])
         else:
-            P, _, g, logdet[part], PJ = _forward(diag[:, part], off, rhs[:, part])
-        m, c = mean[:, part], cov[:, part]
-        Pg = _mv(P.reshape(-1, K, K), g.reshape(-1, K)).reshape(g.shape)  # S_t^-1 g_t, every t at once
-        m[T - 1] = Pg[T - 1]
-        c[T - 1] = P[T - 1]
-        gain_cov = np.empty(P.shape[1:])  # -Cov(x_t, x_(t+1)) = S_t^-1 J_(t,t+1) Cov(x_(t+1))
-        for t in range(T - 2, -1, -1):
-            # the smoother gain is -S_t^-1 J_(t,t+1) = -PJ[t]: the signs cancel in c[t]
-            m[t] = Pg[t] - _mv(PJ[t], m[t + 1])
-            np.matmul(PJ[t], c[t + 1], out=gain_cov)
-            np.add(P[t], gain_cov @ PJ[t].transpose(0, 2, 1), out=c[t])
-            if full_cross:
-                np.negative(gain_cov, out=cross[t, part])
-            else:
-                cross[t, part] = -np.einsum("bkk->bk", gain_cov)
-
-    work(slice(0, B))
+            cross[t] = -np.einsum("bkk->bk", gain_cov)
     return mean, cov, cross, logdet
 
 

@@ -427,8 +427,8 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
 def chain_memory(frames: int, columns: int, state_dim: int | None = None) -> int:
     """Bytes of one trial's LDS fit at its peak: about CHAIN_ARRAYS arrays of [frames, K, K] (the E
     step's blocks, inverses, gains, covariances and lag-one covariances, the M step's moments),
-    K at its largest (MAX_STATE_DIM) unless fixed. A 5000-frame trial of 41 markers (K = 27)
-    peaked at about 600 MB in one process."""
+    K at its largest (MAX_STATE_DIM) unless fixed: 491 MB for 5000 frames of 41 markers, whose
+    fit (K = 27, without checks) peaked at 402 MB resident, the process included."""
     K = min(state_dim or MAX_STATE_DIM, columns)
     return CHAIN_ARRAYS * frames * K * K * 8
 
