@@ -169,6 +169,33 @@ def test_the_sd_is_calibrated_on_cross_fitted_checks():
     assert raw < 0.6 and 0.9 <= calibrated <= 0.995, (raw, calibrated, fit.sd_scale)
 
 
+def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
+    """`refits` folds of the checks are refitted, each exactly as when all are (its own EM run),
+    the other folds left without checks; `lds` calibrates on two refits in a trial without
+    black-outs and on all of them in one with black-outs (docs/results/lds-calibration)."""
+    truth = formats.read(fixture("hdm_mm_200.c3d")).values
+    X = truth.copy()
+    X[40:70, :9] = np.nan
+    X[120:150, 6:18] = np.nan
+    every, two = lds.fill_trial(X, checks=True, max_iter=10), lds.fill_trial(X, checks=True, max_iter=10, refits=2)
+    fold, _ = lds.check_folds(~np.isnan(X))
+    seen = ~np.isnan(X)
+    kept = seen & (fold < 2)
+    assert np.array_equal(two.checks[kept], every.checks[kept]) and np.isnan(two.checks[seen & (fold >= 2)]).all()
+    assert np.array_equal(two.values, every.values) and two.sd_scale != every.sd_scale
+    with pytest.raises(ValueError):
+        lds.fill_trial(X, checks=True, refits=0)
+    asked = []
+    real = lds.fill_trial
+    monkeypatch.setattr(lds, "fill_trial", lambda *a, **k: asked.append(k["refits"]) or real(*a, **k))
+    black = X.copy()
+    black[90:95] = np.nan
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    for damaged in (X, black):
+        pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=5), np.random.default_rng(0), pipeline.Processing())
+    assert asked == [lds.CALIBRATION_REFITS, lds.FOLDS]
+
+
 def test_the_sd_is_calibrated_on_the_damaged_coordinates():
     """With a fifth of the markers damaged, checks of the intact markers (easier to predict) made
     the scale too small (+-2 sd held 87 % of the true values for one of these three damages); the

@@ -357,7 +357,7 @@ class TrialFit:
 
 def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                frame: str = "body", chunk_frames: int = 240, checks: bool = False,
-               meet_data: bool = False, blackout_checks: bool = False) -> TrialFit:
+               meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None) -> TrialFit:
     """The LDS of one trial [T, D] (data units, NaN where missing; markers as XYZ columns when
     `frame` is "body"), fitted by EM on its observed entries. With `checks`, every observed entry
     is also predicted with it hidden: FOLDS complementary folds (blocks of the trial's typical gap
@@ -366,17 +366,22 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
     iterations), which is how `local` scores this predictor on its pretend gaps like the PCA's
     (local.py). With `meet_data`, every gap's fill (and every check) meets the data at both ends
     (meets_data). With `blackout_checks`, a trial with black-outs also has checks of whole frames
-    (blackout_blocks), which calibrate the sd there (TrialFit.blackout_sd_scale)."""
-    return fill_trials([data], state_dim, max_iter, tol, frame, chunk_frames, checks, meet_data, blackout_checks)[0]
+    (blackout_blocks), which calibrate the sd there (TrialFit.blackout_sd_scale). `refits`: how
+    many of the folds are refitted (all by default); the others' entries get no check."""
+    return fill_trials([data], state_dim, max_iter, tol, frame, chunk_frames, checks, meet_data, blackout_checks,
+                       refits)[0]
 
 
 def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                 frame: str = "body", chunk_frames: int = 240, checks: bool = False,
-                meet_data: bool = False, blackout_checks: bool = False) -> list[TrialFit]:
+                meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None) -> list[TrialFit]:
     """fill_trial of several trials, each its own model: the EMs of trials of one length (and of
     each trial's check refits) run side by side (run_em), with the same numbers as one by one.
     What gains: short trials, whose E steps are mostly Python-level steps (the 70-frame clips of
     a benchmark; a file and its --validate copy)."""
+    refits = FOLDS if refits is None else refits
+    if not 1 <= refits <= FOLDS:
+        raise ValueError(f"refits must be 1 to {FOLDS}")
     prepared = [_Prepared(data, frame, chunk_frames) for data in datas]
     runs, budgets, owner = [], [], []  # owner: each run's trial
     mains = []                         # per trial: the index of its fit's run
@@ -389,7 +394,7 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
         if checks:
             K = main.params.A.shape[0]
             fold, blackouts[k] = check_folds(trial.seen, blackout_checks)
-            for f in range(FOLDS):
+            for f in range(refits):
                 # parameters learned without the fold: under the full fit's own parameters the
                 # hidden entries were predicted by a model that had seen them (85_02's 810
                 # frames: a check RMSE of 9.9 mm against a true 83 in the real gaps)
@@ -503,7 +508,9 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list, check_blackouts: np
     # the model's own variance is too small where the motion is not a linear system (its
     # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
     # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
-    # 95 % quantile overshot: 98.5-99.4 % held, the refits having a quarter less data)
+    # 95 % quantile overshot: 98.5-99.4 % held, the refits having a quarter less data; higher
+    # quantiles than the median widen the sd of short trials most, whose checks have the
+    # heaviest tails: docs/results/lds-calibration)
     fit.sd_scale = _scale(z_scores, 0.5)
     # in a black-out the errors are heavier-tailed than a normal of that median (+-2 sd held
     # 78-89 % of the true values): there the scale matches the 95 % quantile of the black-out
@@ -538,6 +545,7 @@ def blackout_blocks(seen: np.ndarray) -> np.ndarray:
 FOLDS = 4        # each check hides a quarter of the observed entries, in gap-sized blocks
 BLACKOUT_SHARE = 0.25    # the black-out checks hide at most this share of the frames (blackout_blocks)
 BLACKOUT_QUANTILE = 0.95  # the quantile of their |z| that calibrates the sd in black-outs
+CALIBRATION_REFITS = 2    # folds refitted when the checks only calibrate the sd (LDS; all with black-outs)
 REFIT_ITER = 30  # EM iterations of each check's refit (the full fit's: max_iter)
 
 
@@ -564,8 +572,9 @@ class LDS(Method):
     # 4: the sd calibrated on refitted checks (fill_trial; calibrate=False: the model's own);
     # 5: calibrated on the checks of the coordinates that have gaps only (the fills are unchanged);
     # 6: fills and checks meet the data at both ends of each gap (meets_data); the sd in black-outs
-    # calibrated on checks of whole frames (blackout_blocks)
-    version = 6
+    # calibrated on checks of whole frames (blackout_blocks); 7: the sd calibrated on two folds'
+    # refits, not four, in a trial without black-outs (the fills are unchanged)
+    version = 7
     single_trial = True
     independent_sequences = True
     has_variance = True
@@ -611,9 +620,14 @@ class LDS(Method):
                 never += D
                 continue
             data = context.to_data(Y[n])
+            # the checks only calibrate the sd: two folds' refits calibrate it as four did on
+            # development masks (within 0.7 points of +-2 sd coverage in every case), in 160 EM
+            # iterations instead of 220; black-outs keep four, their whole-frame checks being
+            # few (85_02: 89.8 % within +-2 sd with two, 95.8 with four; docs/results/lds-calibration)
+            refits = FOLDS if (~seen).all(axis=1).any() else CALIBRATION_REFITS
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
                              self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
-                             meet_data=True, blackout_checks=True)
+                             meet_data=True, blackout_checks=True, refits=refits)
             never += int((seen.sum(axis=0) == 0).sum())
             mean[n] = context.from_data(fit.values)
             var[n] = fit.calibrated_variance(seen) / context.units_per_value ** 2
