@@ -49,13 +49,7 @@ def one_mask(name: str, ratio: float, frac: float, unit: str, seed: int) -> dict
     calibrate = lds._calibrate
 
     def keeping(fit, trial, folds, check_blackouts):
-        seen = trial.seen
-        calibrated = (~seen).any(axis=0)
-        inside = check_blackouts[:, None]
-        kept["z"] = [np.abs((guess - trial.data) / np.sqrt(np.maximum(var, 1e-300)))[hide & seen & calibrated & ~inside]
-                     for hide, (guess, var) in folds]
-        kept["zb"] = [np.abs((guess - trial.data) / np.sqrt(np.maximum(var, 1e-300)))[hide & seen & inside]
-                      for hide, (guess, var) in folds]
+        kept["z"], kept["zb"] = lds.check_z_scores(trial, folds, check_blackouts)
         calibrate(fit, trial, folds, check_blackouts)
     lds._calibrate = keeping
     try:
@@ -89,8 +83,8 @@ def main():
     if set(seeds) & {0, 1, 2}:
         sys.exit("--seeds 0, 1 and 2 draw the masks of docs/results/lds-coverage; choose others (development masks)")
     tasks = [(name, *case, seed) for case in CASES for name in TRIALS for seed in seeds]
-    # one BLAS thread per worker (parallel.map_tasks): two fits with two threads each on two cores
-    # ran three times slower
+    # one BLAS thread per worker (parallel.map_tasks): with two threads each, two workers on two
+    # cores were not done after 80 min; so, the run took 13
     fits = dict(zip(tasks, parallel.map_tasks(one_mask, tasks, args.jobs,
                                               progress=lambda done, total: print(f"{done}/{total} masks", flush=True))))
     rules = ([(q, 0.95, 4) for q in QUANTILES] + [(0.5, qb, 4) for qb in BLACKOUT_QUANTILES if qb != 0.95]

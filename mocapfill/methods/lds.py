@@ -494,17 +494,9 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list, check_blackouts: np
     scales they give (check_blackouts [T]: the frames the checks hid whole)."""
     data, seen = trial.data, trial.seen
     fit.checks = np.full(data.shape, np.nan)
-    # the sd is for the fills, so it is calibrated on the checks of the coordinates that have
-    # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
-    # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
-    calibrated = (~seen).any(axis=0)
-    in_blackout = check_blackouts[:, None]
-    z_scores, z_blackouts = [], []
-    for hide, (guess, guess_var) in folds:
+    for hide, (guess, _) in folds:
         fit.checks[hide & seen] = guess[hide & seen]
-        z = (guess - data) / np.sqrt(np.maximum(guess_var, 1e-300))
-        z_scores.append(z[hide & seen & calibrated & ~in_blackout])
-        z_blackouts.append(z[hide & seen & in_blackout])
+    z_scores, z_blackouts = check_z_scores(trial, folds, check_blackouts)
     # the model's own variance is too small where the motion is not a linear system (its
     # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
     # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
@@ -516,6 +508,24 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list, check_blackouts: np
     # 78-89 % of the true values): there the scale matches the 95 % quantile of the black-out
     # checks' |z| to a normal's, the level of the +-2 sd band itself
     fit.blackout_sd_scale = _scale(z_blackouts, BLACKOUT_QUANTILE) if check_blackouts.any() else fit.sd_scale
+
+
+def check_z_scores(trial: _Prepared, folds: list, check_blackouts: np.ndarray) -> tuple[list, list]:
+    """Per fold [(hide, (guess, guess_var))], the checks' z-scores (error over the refit's own
+    sd) that calibrate the sd: of the coordinates that have gaps outside the frames hidden whole
+    (check_blackouts [T]), and in those frames."""
+    data, seen = trial.data, trial.seen
+    # the sd is for the fills, so it is calibrated on the checks of the coordinates that have
+    # gaps (with a fifth of the markers damaged, all of them gave 82 % on 85_02 and 86 % on
+    # HDM_bd within +-2 sd, these 93 % and 90 %: damaged markers are harder than intact ones)
+    calibrated = (~seen).any(axis=0)
+    in_blackout = check_blackouts[:, None]
+    z_scores, z_blackouts = [], []
+    for hide, (guess, guess_var) in folds:
+        z = (guess - data) / np.sqrt(np.maximum(guess_var, 1e-300))
+        z_scores.append(z[hide & seen & calibrated & ~in_blackout])
+        z_blackouts.append(z[hide & seen & in_blackout])
+    return z_scores, z_blackouts
 
 
 def _scale(z_scores: list[np.ndarray], quantile: float) -> float:

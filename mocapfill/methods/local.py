@@ -928,9 +928,12 @@ class Local(Method):
                                 f"neighbours observed throughout them and no PCA neighbourhood")
         return Completion(mean=mean, variance=var, info=info)
 
-    def _wants_dynamics(self, X: np.ndarray) -> bool:
-        """Whether a marker trial X [frames, 3M] gets the trial's LDS as a predictor."""
-        return X.shape[1] % 3 == 0 and (self.dynamics == "on" or (self.dynamics == "auto" and heavily_damaged(X)))
+    def _wants_dynamics(self, X: np.ndarray, heavy: bool | None = None) -> bool:
+        """Whether a marker trial X [frames, 3M] gets the trial's LDS as a predictor (`heavy`:
+        heavily_damaged(X), when the caller has it)."""
+        if X.shape[1] % 3 or self.dynamics == "off":
+            return False
+        return self.dynamics == "on" or (heavily_damaged(X) if heavy is None else heavy)
 
     def fit_memory(self, values):
         from .lds import chain_memory
@@ -953,7 +956,7 @@ class Local(Method):
         from .lds import fill_trials as lds_fill_trials
         acrosses = acrosses or [None] * len(Xs)
         heavy = [heavily_damaged(X) for X in Xs]
-        wanted = [self._wants_dynamics(X) for X in Xs]
+        wanted = [self._wants_dynamics(X, h) for X, h in zip(Xs, heavy)]
         fits = iter(lds_fill_trials([X for X, w in zip(Xs, wanted) if w], checks=True) if any(wanted) else [])
         out = []
         for X, across, h, w in zip(Xs, acrosses, heavy, wanted):
