@@ -37,9 +37,11 @@ BLACKOUT_QUANTILES = (0.9, 0.95, 0.975)
 FOLD_COUNTS = (4, 2, 1)
 
 
-def one_mask(name: str, ratio: float, frac: float, unit: str, seed: int) -> dict:
+def one_mask(name: str, ratio: float, frac: float, unit: str, seed: int, refit_iter: int) -> dict:
     """The fit of one mask: the removed values' |z| under the fit's uncalibrated sd, which of them
-    lie in black-outs, the checks' |z| per fold (outside and inside black-outs) and the RMSE."""
+    lie in black-outs, the checks' |z| per fold (outside and inside black-outs) and the RMSE. The
+    refits run `refit_iter` EM iterations (lds.REFIT_ITER, set here: the worker is its own process)."""
+    lds.REFIT_ITER = refit_iter
     truth = formats.read(DATA / name).values
     with tempfile.TemporaryDirectory() as tmp:
         mask_run([str(DATA / name)], Path(tmp), MaskOptions(ratio=ratio, units_frac=frac, unit=unit,
@@ -77,12 +79,14 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="5,6,7")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--refit-iter", type=int, default=lds.REFIT_ITER,
+                    help=f"EM iterations of each check's refit (lds.REFIT_ITER, {lds.REFIT_ITER})")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     if set(seeds) & {0, 1, 2}:
         sys.exit("--seeds 0, 1 and 2 draw the masks of docs/results/lds-coverage; choose others (development masks)")
-    tasks = [(name, *case, seed) for case in CASES for name in TRIALS for seed in seeds]
+    tasks = [(name, *case, seed, args.refit_iter) for case in CASES for name in TRIALS for seed in seeds]
     # one BLAS thread per worker (parallel.map_tasks): with two threads each, two workers on two
     # cores were not done after 80 min; so, the run took 13
     fits = dict(zip(tasks, parallel.map_tasks(one_mask, tasks, args.jobs,
@@ -93,13 +97,14 @@ def main():
     body = [f"Development masks (seeds {', '.join(map(str, seeds))}), 2-s segments. Per case and trial: the RMSE "
             "(mm) of the removed values, then the share of them within +-2 sd (%, the seeds pooled) under each rule "
             "(q: the quantile of the checks' |z| brought to a normal's outside black-outs; qb: the same in "
-            "black-outs, only black-out cases have them; folds: how many folds' checks calibrate). `lds` 6: "
-            "0.5/0.95/4.", "",
+            "black-outs, only black-out cases have them; folds: how many folds' checks calibrate; each refit "
+            f"ran {args.refit_iter} EM iterations). `lds` 6: 0.5/0.95/4; `lds` 7: 0.5/0.95/2 without black-outs, "
+            "0.5/0.95/4 with them.", "",
             "| case | trial | RMSE mm | " + " | ".join(f"{q:g}/{qb:g}/{f}" for q, qb, f in rules) + " |",
             "|---|---|---:|" + "---:|" * len(rules)]
     for case in CASES:
         for name in TRIALS:
-            masks = [fits[(name, *case, seed)] for seed in seeds]
+            masks = [fits[(name, *case, seed, args.refit_iter)] for seed in seeds]
             label = f"R {case[0]}, F {case[1]}" + (", black-outs" if case[2] == "frame" else "")
             cells = [covered(masks, *rule) for rule in rules]
             body.append(f"| {label} | {name.split('.')[0][:6]} | {np.mean([m['rmse'] for m in masks]):.1f} | "

@@ -142,11 +142,34 @@ def _apply(func, args):
         return func(*args)
 
 
+def _refuse_closed_port(scheduler: str) -> None:
+    """A tcp:// address whose port refuses the connection fails at once: Dask's client retries
+    until its 20-s timeout before it says so."""
+    import socket
+    import urllib.parse
+    if "://" in scheduler and not scheduler.startswith("tcp://"):
+        return  # tls://, ucx://, inproc://: left to Dask
+    url = urllib.parse.urlsplit(scheduler if "://" in scheduler else "tcp://" + scheduler)
+    try:
+        host, port = url.hostname, url.port
+    except ValueError:
+        return  # a malformed port: Dask's own message says what is wrong
+    if not host or port is None:
+        return
+    try:
+        socket.create_connection((host, port), timeout=5).close()
+    except ConnectionRefusedError:
+        raise UsageError(f"--scheduler {scheduler}: cannot connect (nothing listens on port {port} of {host})") from None
+    except OSError:
+        return  # unreachable for now, or a name not resolved yet: Dask retries and says why
+
+
 def _on_dask(func, tasks, shared, scheduler, results, finished):
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
         raise UsageError("--scheduler needs Dask: pip install 'mocapfill[dask]'") from None
+    _refuse_closed_port(scheduler)
     try:
         client = Client(scheduler, timeout=20, set_as_default=False)
     except (OSError, TimeoutError, ValueError) as exc:

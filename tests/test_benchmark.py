@@ -163,7 +163,19 @@ def test_dask_cluster_gives_the_same_cells_as_jobs_1(tmp_path):
 def test_scheduler_that_does_not_answer(tmp_path):
     r = run_cli("benchmark", fixture("cmu_85_02_200.c3d"), "--methods", "interp", "--ratios", "0.5",
                 "--repetitions", "2", "-o", tmp_path / "b", "--scheduler", "tcp://127.0.0.1:9")
-    assert r.returncode == 2 and "--scheduler" in r.stderr
+    assert r.returncode == 2 and "--scheduler" in r.stderr and "nothing listens on port 9" in r.stderr
+    assert not (tmp_path / "b").exists()
+
+
+def test_a_closed_scheduler_port_is_refused_without_waiting_for_dask():
+    """A refused connection fails at once (Dask's client would retry for 20 s); addresses this
+    cannot judge are left to Dask."""
+    from mocapfill.parallel import _refuse_closed_port
+    for address in ("tcp://127.0.0.1:9", "127.0.0.1:9"):
+        with pytest.raises(UsageError, match="nothing listens on port 9 of 127.0.0.1"):
+            _refuse_closed_port(address)
+    for address in ("tls://127.0.0.1:9", "inproc://x", "tcp://127.0.0.1", "tcp://127.0.0.1:notaport"):
+        _refuse_closed_port(address)
 
 
 @pytest.mark.parametrize("name", ["interp", "spline", "local"])
