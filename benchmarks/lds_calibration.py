@@ -1,7 +1,7 @@
 """How `lds` should scale its sd: the share of true values within +-2 sd of the fills for each
 calibration rule, on development masks of the shared trials.
 
-    python benchmarks/lds_calibration.py [--seeds 5,6,7] [--jobs 2] [--out DIR]
+    python benchmarks/lds_calibration.py [--seeds 5,6,7] [--jobs 2] [--refit-iter 20] [--out DIR]
 
 Each case damages the three complete shared trials like `benchmarks/realistic_damage.py` (`mocapfill
 mask --ratio R --units-frac F --segment-seconds 2 [--unit frame]`; seeds 0-2 are the masks of
@@ -12,6 +12,8 @@ kept per fold, and every rule is then applied to the same fit:
   black-outs; `lds` 6 uses the median, q = 0.5), and qb, the same in black-outs (0.95 in `lds` 6);
 - the checks of how many folds calibrate (all 4, or the first 1 or 2: each fold is a refit of
   the whole trial, so fewer refits make `lds` faster; the fills do not depend on them).
+`--refit-iter` sets the EM iterations of every refit (the same fewer-is-faster trade); a run per
+count compares them.
 Printed per case and trial: the share within +-2 sd of the removed values, the seeds pooled, for
 each rule; the RMSE (mm), the same for every rule, beside it.
 """
@@ -40,8 +42,7 @@ FOLD_COUNTS = (4, 2, 1)
 def one_mask(name: str, ratio: float, frac: float, unit: str, seed: int, refit_iter: int) -> dict:
     """The fit of one mask: the removed values' |z| under the fit's uncalibrated sd, which of them
     lie in black-outs, the checks' |z| per fold (outside and inside black-outs) and the RMSE. The
-    refits run `refit_iter` EM iterations (lds.REFIT_ITER, set here: the worker is its own process)."""
-    lds.REFIT_ITER = refit_iter
+    refits run `refit_iter` EM iterations."""
     truth = formats.read(DATA / name).values
     with tempfile.TemporaryDirectory() as tmp:
         mask_run([str(DATA / name)], Path(tmp), MaskOptions(ratio=ratio, units_frac=frac, unit=unit,
@@ -55,7 +56,7 @@ def one_mask(name: str, ratio: float, frac: float, unit: str, seed: int, refit_i
         calibrate(fit, trial, folds, check_blackouts)
     lds._calibrate = keeping
     try:
-        fit = lds.fill_trial(data, checks=True, meet_data=True, blackout_checks=True)
+        fit = lds.fill_trial(data, checks=True, meet_data=True, blackout_checks=True, refit_iter=refit_iter)
     finally:
         lds._calibrate = calibrate
     removed = np.isnan(data) & ~np.isnan(truth)
@@ -79,8 +80,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", default="5,6,7")
     ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--refit-iter", type=int, default=lds.REFIT_ITER,
-                    help=f"EM iterations of each check's refit (lds.REFIT_ITER, {lds.REFIT_ITER})")
+    ap.add_argument("--refit-iter", type=int, default=lds.CALIBRATION_REFIT_ITER,
+                    help=f"EM iterations of each check's refit (`lds`: {lds.CALIBRATION_REFIT_ITER})")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -98,8 +99,8 @@ def main():
             "(mm) of the removed values, then the share of them within +-2 sd (%, the seeds pooled) under each rule "
             "(q: the quantile of the checks' |z| brought to a normal's outside black-outs; qb: the same in "
             "black-outs, only black-out cases have them; folds: how many folds' checks calibrate; each refit "
-            f"ran {args.refit_iter} EM iterations). `lds` 6: 0.5/0.95/4; `lds` 7: 0.5/0.95/2 without black-outs, "
-            "0.5/0.95/4 with them.", "",
+            f"ran {args.refit_iter} EM iterations). `lds` 6: 0.5/0.95/4; `lds` 7 and 8: 0.5/0.95/2 without black-outs, "
+            "0.5/0.95/4 with them (`lds` 7's refits ran 30 iterations, 8's 20).", "",
             "| case | trial | RMSE mm | " + " | ".join(f"{q:g}/{qb:g}/{f}" for q, qb, f in rules) + " |",
             "|---|---|---:|" + "---:|" * len(rules)]
     for case in CASES:

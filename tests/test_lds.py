@@ -151,10 +151,15 @@ def test_lds_repairs_a_real_trial_keeping_observed_values():
     assert np.array_equal(quick.values[0], done.values[0]) and not np.allclose(quick.sd[0], done.sd[0])
 
 
+# the checks that calibrate `--method lds`'s sd in a trial without black-outs (LDS._fit)
+AS_LDS = {"refits": lds.CALIBRATION_REFITS, "refit_iter": lds.CALIBRATION_REFIT_ITER}
+
+
 def test_the_sd_is_calibrated_on_cross_fitted_checks():
     """The LDS's own posterior sd is far too small on real motion (every marker of a CMU dance
     excerpt missing half its frames: its +-2 sd holds 40 % of the true values); scaled so that the
-    refitted checks' errors have a normal's median |z|, it holds 90-99.5 % (98 % measured)."""
+    refitted checks' errors have a normal's median |z|, it holds 90-99.5 % (98 % measured). The
+    checks as `--method lds` makes them (LDS._fit: two folds, 20-iteration refits)."""
     truth = formats.read(fixture("cmu_85_02_200.c3d")).values
     T, M = len(truth), truth.shape[1] // 3
     X = truth.copy().reshape(T, M, 3)
@@ -163,7 +168,7 @@ def test_the_sd_is_calibrated_on_cross_fitted_checks():
             X[start:start + 20, m] = np.nan
     X = X.reshape(T, -1)
     hidden = np.isnan(X)
-    fit = lds.fill_trial(X, checks=True)
+    fit = lds.fill_trial(X, checks=True, **AS_LDS)
     err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden]
     raw, calibrated = np.mean(err <= 2 * sd), np.mean(err <= 2 * sd * fit.sd_scale)
     assert raw < 0.6 and 0.9 <= calibrated <= 0.995, (raw, calibrated, fit.sd_scale)
@@ -171,8 +176,9 @@ def test_the_sd_is_calibrated_on_cross_fitted_checks():
 
 def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
     """`refits` folds of the checks are refitted, each exactly as when all are (its own EM run),
-    the other folds left without checks; `lds` calibrates on two refits in a trial without
-    black-outs and on all of them in one with black-outs (docs/results/lds-calibration)."""
+    the other folds left without checks, and `refit_iter` sets the refits' iterations, never the
+    fill's; `lds` calibrates on two refits in a trial without black-outs and on all of them in one
+    with black-outs, each of CALIBRATION_REFIT_ITER iterations (docs/results/lds-calibration)."""
     truth = formats.read(fixture("hdm_mm_200.c3d")).values
     X = truth.copy()
     X[40:70, :9] = np.nan
@@ -183,23 +189,26 @@ def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
     kept = seen & (fold < 2)
     assert np.array_equal(two.checks[kept], every.checks[kept]) and np.isnan(two.checks[seen & (fold >= 2)]).all()
     assert np.array_equal(two.values, every.values) and two.sd_scale != every.sd_scale
-    with pytest.raises(ValueError):
-        lds.fill_trial(X, checks=True, refits=0)
+    shorter = lds.fill_trial(X, checks=True, max_iter=10, refits=2, refit_iter=5)
+    assert np.array_equal(shorter.values, every.values) and not np.array_equal(shorter.checks[kept], two.checks[kept])
+    for bad in ({"refits": 0}, {"refit_iter": 0}, {"refit_iter": 2.5}):
+        with pytest.raises(ValueError):
+            lds.fill_trial(X, checks=True, **bad)
     asked = []
     real = lds.fill_trial
-    monkeypatch.setattr(lds, "fill_trial", lambda *a, **k: asked.append(k["refits"]) or real(*a, **k))
+    monkeypatch.setattr(lds, "fill_trial", lambda *a, **k: asked.append((k["refits"], k["refit_iter"])) or real(*a, **k))
     black = X.copy()
     black[90:95] = np.nan
     rec = formats.read(fixture("hdm_mm_200.c3d"))
     for damaged in (X, black):
         pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=5), np.random.default_rng(0), pipeline.Processing())
-    assert asked == [lds.CALIBRATION_REFITS, lds.FOLDS]
+    assert asked == [(lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER), (lds.FOLDS, lds.CALIBRATION_REFIT_ITER)]
 
 
 def test_the_sd_is_calibrated_on_the_damaged_coordinates():
     """With a fifth of the markers damaged, checks of the intact markers (easier to predict) made
     the scale too small (+-2 sd held 87 % of the true values for one of these three damages); the
-    checks of the coordinates with gaps alone give 90-99.5 % on each (98-99 % measured)."""
+    checks of the coordinates with gaps alone give 90-99.5 % on each (98-99.4 % measured)."""
     truth = formats.read(fixture("cmu_85_02_200.c3d")).values
     T, M = len(truth), truth.shape[1] // 3
     for offset in range(3):
@@ -209,7 +218,7 @@ def test_the_sd_is_calibrated_on_the_damaged_coordinates():
                 X[start:start + 20, m] = np.nan
         X = X.reshape(T, -1)
         hidden = np.isnan(X)
-        fit = lds.fill_trial(X, checks=True)
+        fit = lds.fill_trial(X, checks=True, **AS_LDS)
         err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden] * fit.sd_scale
         assert 0.9 <= np.mean(err <= 2 * sd) <= 0.995, (offset, np.mean(err <= 2 * sd), fit.sd_scale)
 

@@ -357,7 +357,8 @@ class TrialFit:
 
 def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                frame: str = "body", chunk_frames: int = 240, checks: bool = False,
-               meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None) -> TrialFit:
+               meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None,
+               refit_iter: int | None = None) -> TrialFit:
     """The LDS of one trial [T, D] (data units, NaN where missing; markers as XYZ columns when
     `frame` is "body"), fitted by EM on its observed entries. With `checks`, every observed entry
     is also predicted with it hidden: FOLDS complementary folds (blocks of the trial's typical gap
@@ -367,14 +368,16 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
     (local.py). With `meet_data`, every gap's fill (and every check) meets the data at both ends
     (meets_data). With `blackout_checks`, a trial with black-outs also has checks of whole frames
     (blackout_blocks), which calibrate the sd there (TrialFit.blackout_sd_scale). `refits`: how
-    many of the folds are refitted (all by default); the others' entries get no check."""
+    many of the folds are refitted (all by default); the others' entries get no check. `refit_iter`:
+    the EM iterations of each refit (REFIT_ITER by default)."""
     return fill_trials([data], state_dim, max_iter, tol, frame, chunk_frames, checks, meet_data, blackout_checks,
-                       refits)[0]
+                       refits, refit_iter)[0]
 
 
 def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                 frame: str = "body", chunk_frames: int = 240, checks: bool = False,
-                meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None) -> list[TrialFit]:
+                meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None,
+                refit_iter: int | None = None) -> list[TrialFit]:
     """fill_trial of several trials, each its own model: the EMs of trials of one length (and of
     each trial's check refits) run side by side (run_em), with the same numbers as one by one.
     What gains: short trials, whose E steps are mostly Python-level steps (the 70-frame clips of
@@ -382,6 +385,9 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     refits = FOLDS if refits is None else refits
     if not 1 <= refits <= FOLDS:
         raise ValueError(f"refits must be 1 to {FOLDS}")
+    refit_iter = REFIT_ITER if refit_iter is None else refit_iter
+    if int(refit_iter) != refit_iter or refit_iter < 1:
+        raise ValueError("refit_iter must be a whole number >= 1")
     prepared = [_Prepared(data, frame, chunk_frames) for data in datas]
     runs, budgets, owner = [], [], []  # owner: each run's trial
     mains = []                         # per trial: the index of its fit's run
@@ -402,7 +408,7 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
                 kept = trial.seen & ~hide
                 folds[k].append((len(runs), hide))
                 runs.append(_EMRun(np.where(kept, trial.Z, 0.0), kept, K, tol, trial.chunks))
-                budgets.append(REFIT_ITER), owner.append(k)
+                budgets.append(int(refit_iter)), owner.append(k)
     results = [None] * len(runs)
     shape = [(len(r.Y), r.params.A.shape[0]) for r in runs]  # run_em's chains: one length, one K
     for key in sorted(set(shape)):
@@ -557,6 +563,9 @@ BLACKOUT_SHARE = 0.25    # the black-out checks hide at most this share of the f
 BLACKOUT_QUANTILE = 0.95  # the quantile of their |z| that calibrates the sd in black-outs
 CALIBRATION_REFITS = 2    # folds refitted when the checks only calibrate the sd (LDS; all with black-outs)
 REFIT_ITER = 30  # EM iterations of each check's refit (the full fit's: max_iter)
+# ... when the checks only calibrate the sd (LDS): on development masks 20 gave every cell's +-2 sd
+# coverage within 1.1 points of 30 (docs/results/lds-calibration)
+CALIBRATION_REFIT_ITER = 20
 
 
 def typical_gap(seen: np.ndarray) -> int:
@@ -583,8 +592,9 @@ class LDS(Method):
     # 5: calibrated on the checks of the coordinates that have gaps only (the fills are unchanged);
     # 6: fills and checks meet the data at both ends of each gap (meets_data); the sd in black-outs
     # calibrated on checks of whole frames (blackout_blocks); 7: the sd calibrated on two folds'
-    # refits, not four, in a trial without black-outs (the fills are unchanged)
-    version = 7
+    # refits, not four, in a trial without black-outs (the fills are unchanged); 8: each refit
+    # runs CALIBRATION_REFIT_ITER = 20 EM iterations, not 30 (the fills are unchanged)
+    version = 8
     single_trial = True
     independent_sequences = True
     has_variance = True
@@ -632,12 +642,13 @@ class LDS(Method):
             data = context.to_data(Y[n])
             # the checks only calibrate the sd: two folds' refits calibrate it as four did on
             # development masks (within 0.7 points of +-2 sd coverage in every case), in 160 EM
-            # iterations instead of 220; black-outs keep four, their whole-frame checks being
-            # few (85_02: 89.8 % within +-2 sd with two, 95.8 with four; docs/results/lds-calibration)
+            # iterations instead of 220 (140 with 20-iteration refits); black-outs keep four, their
+            # whole-frame checks being few (85_02: 89.8 % within +-2 sd with two, 95.8 with four;
+            # docs/results/lds-calibration)
             refits = FOLDS if (~seen).all(axis=1).any() else CALIBRATION_REFITS
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
                              self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
-                             meet_data=True, blackout_checks=True, refits=refits)
+                             meet_data=True, blackout_checks=True, refits=refits, refit_iter=CALIBRATION_REFIT_ITER)
             never += int((seen.sum(axis=0) == 0).sum())
             mean[n] = context.from_data(fit.values)
             var[n] = fit.calibrated_variance(seen) / context.units_per_value ** 2
