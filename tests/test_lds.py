@@ -178,7 +178,7 @@ def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
     """`refits` folds of the checks are refitted, each exactly as when all are (its own EM run),
     the other folds left without checks, and `refit_iter` sets the refits' iterations, never the
     fill's; `lds` calibrates on two refits in a trial without black-outs and on all of them in one
-    with black-outs, each of CALIBRATION_REFIT_ITER iterations (docs/results/lds-calibration)."""
+    whose black-outs get whole-frame checks, each of CALIBRATION_REFIT_ITER iterations (docs/results/lds-calibration)."""
     truth = formats.read(fixture("hdm_mm_200.c3d")).values
     X = truth.copy()
     X[40:70, :9] = np.nan
@@ -197,12 +197,14 @@ def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
     asked = []
     real = lds.fill_trial
     monkeypatch.setattr(lds, "fill_trial", lambda *a, **k: asked.append((k["refits"], k["refit_iter"])) or real(*a, **k))
-    black = X.copy()
-    black[90:95] = np.nan
+    black, one_black = X.copy(), X.copy()
+    black[90:100] = black[160:170] = np.nan  # whole-frame checks (blackout_blocks): four folds
+    one_black[90:95] = np.nan  # too short a share of 200 frames for any whole-frame check: two
     rec = formats.read(fixture("hdm_mm_200.c3d"))
-    for damaged in (X, black):
+    for damaged in (X, black, one_black):
         pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=5), np.random.default_rng(0), pipeline.Processing())
-    assert asked == [(lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER), (lds.FOLDS, lds.CALIBRATION_REFIT_ITER)]
+    assert asked == [(lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER), (lds.FOLDS, lds.CALIBRATION_REFIT_ITER),
+                     (lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER)]
 
 
 def test_the_sd_is_calibrated_on_the_damaged_coordinates():

@@ -593,7 +593,8 @@ class LDS(Method):
     # 6: fills and checks meet the data at both ends of each gap (meets_data); the sd in black-outs
     # calibrated on checks of whole frames (blackout_blocks); 7: the sd calibrated on two folds'
     # refits, not four, in a trial without black-outs (the fills are unchanged); 8: each refit
-    # runs CALIBRATION_REFIT_ITER = 20 EM iterations, not 30 (the fills are unchanged)
+    # runs CALIBRATION_REFIT_ITER = 20 EM iterations, not 30, and black-outs too short for whole-frame
+    # checks no longer ask for four folds (the fills are unchanged)
     version = 8
     single_trial = True
     independent_sequences = True
@@ -645,7 +646,8 @@ class LDS(Method):
             # iterations instead of 220 (140 with 20-iteration refits); black-outs keep four, their
             # whole-frame checks being few (85_02: 89.8 % within +-2 sd with two, 95.8 with four;
             # docs/results/lds-calibration)
-            refits = FOLDS if (~seen).all(axis=1).any() else CALIBRATION_REFITS
+            # (a single black frame gets no whole-frame checks, blackout_blocks, so two folds)
+            refits = FOLDS if (blackout_blocks(seen) >= 0).any() else CALIBRATION_REFITS
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
                              self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
                              meet_data=True, blackout_checks=True, refits=refits, refit_iter=CALIBRATION_REFIT_ITER)
