@@ -388,6 +388,7 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     refit_iter = REFIT_ITER if refit_iter is None else refit_iter
     if int(refit_iter) != refit_iter or refit_iter < 1:
         raise ValueError("refit_iter must be a whole number >= 1")
+    refit_iter = int(refit_iter)
     prepared = [_Prepared(data, frame, chunk_frames) for data in datas]
     runs, budgets, owner = [], [], []  # owner: each run's trial
     mains = []                         # per trial: the index of its fit's run
@@ -408,7 +409,7 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
                 kept = trial.seen & ~hide
                 folds[k].append((len(runs), hide))
                 runs.append(_EMRun(np.where(kept, trial.Z, 0.0), kept, K, tol, trial.chunks))
-                budgets.append(int(refit_iter)), owner.append(k)
+                budgets.append(refit_iter), owner.append(k)
     results = [None] * len(runs)
     shape = [(len(r.Y), r.params.A.shape[0]) for r in runs]  # run_em's chains: one length, one K
     for key in sorted(set(shape)):
@@ -642,11 +643,10 @@ class LDS(Method):
                 continue
             data = context.to_data(Y[n])
             # the checks only calibrate the sd: two folds' refits calibrate it as four did on
-            # development masks (within 0.7 points of +-2 sd coverage in every case), in 160 EM
-            # iterations instead of 220 (140 with 20-iteration refits); black-outs keep four, their
-            # whole-frame checks being few (85_02: 89.8 % within +-2 sd with two, 95.8 with four;
+            # development masks (within 0.7 points of +-2 sd coverage in every case); black-outs
+            # that get whole-frame checks (blackout_blocks: not a single black frame) keep four,
+            # those checks being few (85_02: 89.8 % within +-2 sd with two, 95.8 with four;
             # docs/results/lds-calibration)
-            # (a single black frame gets no whole-frame checks, blackout_blocks, so two folds)
             refits = FOLDS if (blackout_blocks(seen) >= 0).any() else CALIBRATION_REFITS
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
                              self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
