@@ -371,10 +371,13 @@ def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.F
     to_mm = pipeline.to_mm(recordings)
     mm = [[v * to_mm for v in values] for values in value_sets]
     predicted = [repetitions.predictions(files, spans, rates=[r.rate for r in recordings]) for files in mm]
+    # under heavy damage, one LDS learned from all the files (each set's own), in two processes
+    dynamics = parallel.side_by_side(method.shared_dynamics, [(files,) for files in mm])
     # the files are filled one by one once the repetitions are predicted: in two processes when
     # this task has the machine (the 12 gait trials: 136 s one after another), each file's sets
     # together (local.fill_trials)
-    tasks = [([files[k] for files in mm], [(p[0][k], p[1][k]) for p in predicted]) for k in range(len(recordings))]
+    tasks = [([files[k] for files in mm], [(p[0][k], p[1][k]) for p in predicted], [d[k] for d in dynamics])
+             for k in range(len(recordings))]
     per_file = parallel.side_by_side(method.fill_trials, tasks)
     out = []
     for s, values in enumerate(value_sets):

@@ -20,12 +20,17 @@ def known_lds(rng, T=300, K=4, D=9, noise=0.01):
     A[:2, :2], A[2:, 2:] = rotation(0.15, 0.99), rotation(0.05, 0.97)
     p = lds.LDSParams(A=A, Q=0.02 * np.eye(K), C=rng.normal(size=(D, K)), mu=rng.normal(size=D),
                       r=noise * np.ones(D), m0=np.zeros(K), V0=np.eye(K))
+    return p, draw(p, T, rng)
+
+
+def draw(p, T, rng):
+    """A sequence of T frames drawn from the LDS p."""
+    K, D = p.C.shape[1], p.C.shape[0]
     x = np.zeros((T, K))
     x[0] = rng.multivariate_normal(p.m0, p.V0)
     for t in range(1, T):
-        x[t] = A @ x[t - 1] + rng.multivariate_normal(np.zeros(K), p.Q)
-    Y = x @ p.C.T + p.mu + rng.normal(size=(T, D)) * np.sqrt(noise)
-    return p, Y
+        x[t] = p.A @ x[t - 1] + rng.multivariate_normal(np.zeros(K), p.Q)
+    return x @ p.C.T + p.mu + rng.normal(size=(T, D)) * np.sqrt(p.r)
 
 
 def test_smoother_and_likelihood_equal_the_dense_gaussian_conditional():
@@ -106,6 +111,51 @@ def test_fits_side_by_side_are_the_fits_alone():
         assert len(trace) == budget + 1 and trace == alone_trace
         assert np.array_equal(params.C, alone.C) and np.array_equal(params.A, alone.A)
         assert np.array_equal(post.mean, alone_post.mean) and np.array_equal(post.cov, alone_post.cov)
+
+
+def test_moments_of_batches_add_up_to_the_m_step_of_all():
+    """The M step from Moments summed over batches of sequences (fill_shared's EM) is the M step of
+    all the sequences at once."""
+    rng = np.random.default_rng(7)
+    p, Y = known_lds(rng, T=240)
+    Yc, sc = lds.chunked(Y, rng.random(Y.shape) > 0.3, 4)  # four sequences of 60 frames
+    Yc = np.where(sc, Yc, 0.0)
+    whole = lds.m_step_batch(Yc, sc, lds.e_step_batch(p, Yc, sc), 1e-9)
+    halves = [lds.moments(Yc[:, a:a + 2], sc[:, a:a + 2], lds.e_step_batch(p, Yc[:, a:a + 2], sc[:, a:a + 2]))
+              for a in (0, 2)]
+    split = (halves[0] + halves[1]).params(1e-9)
+    for name in ("A", "Q", "C", "mu", "r", "m0", "V0"):
+        np.testing.assert_allclose(getattr(split, name), getattr(whole, name), rtol=1e-8, atol=1e-12)
+
+
+def test_one_lds_shared_by_short_trials_recovers_it_and_fills_better_than_their_own():
+    """24 trials of 30 frames drawn from one known LDS (30 coordinates), a fifth of their entries
+    missing and a black-out each: the shared model's EM never lowers the likelihood and
+    recovers the dynamics' spectrum; with the state dimension chosen from the data, as in a
+    repair, it fills about as well as the true model and better than each trial's own LDS,
+    which has 30 frames to learn from."""
+    rng = np.random.default_rng(3)
+    truth, _ = known_lds(rng, T=2, D=30)
+    trials = [draw(truth, 30, rng) for _ in range(24)]
+    damaged = []
+    for Y in trials:
+        seen = rng.random(Y.shape) > 0.2
+        start = rng.integers(5, 17)
+        seen[start:start + 8] = False
+        damaged.append(np.where(seen, Y, np.nan))
+    known_k = lds.fill_shared(damaged, state_dim=4, max_iter=60, tol=1e-10, frame="lab")
+    trace = np.array(known_k[0].trace)
+    assert (np.diff(trace) >= -1e-7 * np.abs(trace[1:])).all() and trace[-1] > trace[0]
+    found = np.sort_complex(np.linalg.eigvals(known_k[0].params.A))
+    expected = np.sort_complex(np.linalg.eigvals(truth.A))
+    assert np.abs(found - expected).max() < 0.03, (found, expected)
+
+    def err(fills):
+        return np.sqrt(np.mean(np.concatenate([(f - Y)[np.isnan(d)] for f, Y, d in zip(fills, trials, damaged)]) ** 2))
+    oracle = err([lds.predict(truth, lds.e_step(truth, np.nan_to_num(d), ~np.isnan(d)))[0] for d in damaged])
+    own = err([f.values for f in lds.fill_trials(damaged, max_iter=60, tol=1e-10, frame="lab")])
+    shared = err([f.values for f in lds.fill_shared(damaged, max_iter=60, tol=1e-10, frame="lab")])
+    assert shared < 1.1 * oracle and shared < 0.85 * own, (shared, oracle, own)  # 0.350, 0.354, 0.451 measured
 
 
 def test_a_black_out_is_filled_from_the_dynamics():

@@ -253,6 +253,34 @@ def test_lds_checks_are_cross_fitted():
     assert 3 * in_sample < crossed < 0.7 * spread, (in_sample, crossed, spread)  # 0.71, 6.4, 10.0 mm measured
 
 
+def test_files_share_one_lds_under_heavy_damage(monkeypatch):
+    """With two or more files (--cycles), the heavily damaged ones get their dynamics predictor
+    from one LDS fitted to all of them (lds.fill_shared), the lightly damaged ones none, and a
+    file alone keeps its own; fill_trials given those pairs fits no LDS of its own."""
+    from mocapfill.methods import lds
+    truth = _oscillating_markers()
+    heavy = []
+    for shift in (0, 17):
+        X = truth.copy().reshape(400, 12, 3)
+        for m in range(12):
+            for start in range(5 + shift + 4 * m, 370, 50):
+                X[start:start + 25, m] = np.nan
+        heavy.append(X.reshape(400, 36))
+    light = truth.copy()
+    light[100:140, 0:3] = np.nan
+    method = L.Local()
+    pairs = method.shared_dynamics([heavy[0], light, heavy[1]])
+    assert pairs[1] is None and method.shared_dynamics([heavy[0]]) == [None]
+    for (values, checks), X in zip((pairs[0], pairs[2]), heavy):
+        assert np.isfinite(values[np.isnan(X)]).all() and np.isfinite(checks[~np.isnan(X)]).all()
+    monkeypatch.setattr(lds, "fill_trials", lambda *a, **k: pytest.fail("local fitted its own LDS"))
+    shared = method.fill_trials(heavy, dynamics=[pairs[0], pairs[2]])
+    without = L.Local(dynamics="off").fill_trials(heavy)
+    rmse = {name: np.sqrt(np.mean(np.concatenate([(f.values - truth)[np.isnan(X)] for f, X in zip(fills, heavy)]) ** 2))
+            for name, fills in (("shared", shared), ("without", without))}
+    assert rmse["shared"] < 0.6 * rmse["without"], rmse  # 8.1 against 40.3 mm measured
+
+
 def test_template_fill_places_a_never_seen_marker_from_other_trials():
     """The same rigid body in two trials: a marker the target never sees is placed exactly."""
     donor = rigid_body_trial(seed=7)

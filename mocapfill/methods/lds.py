@@ -29,6 +29,9 @@ that the K states miss changes slowly, so the residual at the gap's ends is brid
 - Coordinates: by default in the body's frame (bodyframe.py: the trial's centre and heading
   removed, estimated from the observed markers, mapped back exactly), where the dynamics are
   those of the body rather than of its walk across the room; `frame="lab"` fits as recorded.
+- One model for several trials (fill_shared: `local`'s dynamics predictor when `repair --cycles`
+  is given two or more files): EM on all of them cut into pieces, its M step from Moments
+  summed over batches of pieces.
 Cost: O(T (K^3 + K^2 D)) per iteration, linear in the trial's length.
 """
 from __future__ import annotations
@@ -171,6 +174,44 @@ def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float,
                  groups: MaskGroups | None = None) -> LDSParams:
     """m_step for B sequences of one model (Y [T, B, D], the posterior of e_step_batch): the
     sums run over every sequence's frames, and m0, V0 are those of the B first states."""
+    return moments(Y, seen, post, groups).params(floor)
+
+
+@dataclasses.dataclass
+class Moments:
+    """The sums over sequences and frames of the expected statistics the M step needs. They add
+    up, so sequences taken in batches (fill_shared) give the M step of all of them at once."""
+    first: np.ndarray         # [K] sum over sequences of E[x_1]
+    first_second: np.ndarray  # [K, K] ... of E[x_1 x_1^T]
+    starts: int               # sequences
+    before: np.ndarray        # [K, K] sum over t < T of E[x_t x_t^T]
+    after: np.ndarray         # ... over t > 1
+    lag: np.ndarray           # [K, K] sum of E[x_(t+1) x_t^T]
+    steps: int                # transitions t -> t + 1
+    S: np.ndarray             # [D, K+1, K+1] per coordinate, over the frames where it is observed,
+    #                           sums of [[E x x^T, E x], [E x^T, 1]] (the state padded with 1)
+    u: np.ndarray             # [D, K+1] sums of y_d [E x; 1] there
+    yy: np.ndarray            # [D] sums of y_d^2 there
+    n: np.ndarray             # [D] how many frames observe it
+
+    def __add__(self, other: "Moments") -> "Moments":
+        return Moments(**{f.name: getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)})
+
+    def params(self, floor: float) -> LDSParams:
+        """The parameters that maximise the expected complete-data log-likelihood (each the exact
+        maximiser given the moments; r floored at `floor`)."""
+        K = self.before.shape[0]
+        m0 = self.first / self.starts
+        V0 = _sym(self.first_second / self.starts - np.outer(m0, m0)) + 1e-9 * np.eye(K)
+        A = np.linalg.solve(self.before.T, self.lag.T).T   # sum E[x_(t+1) x_t^T] (sum E[x_t x_t^T])^-1
+        Q = _sym((self.after - A @ self.lag.T) / max(self.steps, 1))
+        coef = np.linalg.solve(self.S + 1e-12 * np.eye(K + 1)[None], self.u[..., None])[..., 0]
+        r = (self.yy - (coef * self.u).sum(axis=1)) / np.maximum(self.n, 1.0)
+        return LDSParams(A, Q, coef[:, :K], coef[:, K], np.maximum(r, floor), m0, V0)
+
+
+def moments(Y: np.ndarray, seen: np.ndarray, post: Posterior, groups: MaskGroups | None = None) -> Moments:
+    """The M step's Moments of B sequences of one model (Y [T, B, D], the posterior of e_step_batch)."""
     T, B, D = Y.shape
     groups = groups or MaskGroups.of(seen)
     mean, cov = post.mean, post.cov
@@ -180,32 +221,23 @@ def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float,
     second = mean[..., :, None] * mean[..., None, :]                     # E[x_t x_t^T], in place
     second += cov
     second = second.reshape(n_rows, K * K)
-    m0 = mean[0].mean(axis=0)
-    spread = mean[0] - m0
-    V0 = _sym(cov[0].mean(axis=0) + spread.T @ spread / B) + 1e-9 * np.eye(K)
-    before = second[:-B].sum(axis=0).reshape(K, K)                  # sum over t < T of E[x_t x_t^T]
-    after = second[B:].sum(axis=0).reshape(K, K)                    # over t > 1
+    first_second = second[:B].sum(axis=0).reshape(K, K)
+    before = second[:-B].sum(axis=0).reshape(K, K)
+    after = second[B:].sum(axis=0).reshape(K, K)
     # sum E[x_(t+1) x_t^T]: the lag-one covariances and the means' products (rows t + 1 and t
     # of flat_mean are B apart)
-    lag_sum = post.cross.sum(axis=(0, 1)).T + flat_mean[B:].T @ flat_mean[:-B]
-    A = np.linalg.solve(before.T, lag_sum.T).T                       # sum E[x_(t+1) x_t^T] (sum E[x_t x_t^T])^-1
-    Q = (after - A @ lag_sum.T) / max(B * (T - 1), 1)
-    Q = _sym(Q)
-    # each coordinate's [c_d, mu_d] over the frames where it is observed (the state padded with
-    # 1): per group of coordinates, sums of [[E x x^T, E x], [E x^T, 1]] over its frames
+    lag = post.cross.sum(axis=(0, 1)).T + flat_mean[B:].T @ flat_mean[:-B]
+    # each coordinate's sums over the frames where it is observed: per group of coordinates
     pattern_t = groups.pattern.T
     G = pattern_t.shape[0]
     S_group = np.empty((G, K + 1, K + 1))
     S_group[:, :K, :K] = (pattern_t @ second).reshape(G, K, K)
     S_group[:, :K, K] = S_group[:, K, :K] = pattern_t @ flat_mean
     S_group[:, K, K] = pattern_t.sum(axis=1)
-    S = S_group[groups.inverse]
     y0 = np.where(seen, Y, 0.0).reshape(n_rows, D)
     u = np.concatenate([y0.T @ flat_mean, y0.sum(axis=0)[:, None]], axis=1)   # [D, K+1]
-    coef = np.linalg.solve(S + 1e-12 * np.eye(K + 1)[None], u[..., None])[..., 0]
-    n = np.maximum(seen.reshape(n_rows, D).sum(axis=0), 1.0)
-    r = ((y0 ** 2).sum(axis=0) - (coef * u).sum(axis=1)) / n
-    return LDSParams(A, Q, coef[:, :K], coef[:, K], np.maximum(r, floor), m0, V0)
+    return Moments(mean[0].sum(axis=0), first_second, B, before, after, lag, B * (T - 1), S_group[groups.inverse],
+                   u, (y0 ** 2).sum(axis=0), seen.reshape(n_rows, D).sum(axis=0).astype(float))
 
 
 def _sym(M):
@@ -436,6 +468,104 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     return fits
 
 
+# the shared model (fill_shared): EM learns from pieces of SHARED_PIECE frames, at most
+# SHARED_FRAMES frames of them, in SHARED_ITER iterations
+SHARED_PIECE = 120
+SHARED_FRAMES = 24_000
+SHARED_ITER = 20
+
+
+def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = SHARED_ITER,
+                tol: float = 1e-6, frame: str = "body", checks: bool = False, meet_data: bool = False,
+                blackout_checks: bool = False) -> list[TrialFit]:
+    """fill_trial for trials of one marker set that repeat one another (cut clips of movements,
+    the trials of an archive): one model for all of them. Each trial in its own body frame, all
+    about one centre and in one scale; EM learns the parameters from the trials cut into pieces
+    of SHARED_PIECE frames, taken as independent sequences of the model (at most SHARED_FRAMES
+    frames of pieces, spread evenly over the trials, which bounds the time and memory of a
+    large archive), and each trial is then smoothed whole under them. A clip's own LDS learns
+    K^2 + 2 K D numbers from a few hundred frames, half of them missing, and overfits (the 160
+    HDM05 clips with every marker losing half its frames: 66.8 mm, one model for all 35 mm).
+
+    With `checks`, every observed entry is also predicted with it hidden: the E step of each
+    check fold (check_folds) under the shared parameters, which are not refitted. fill_trial's
+    refits are there because one trial's model has seen the entries it is checked on; here they
+    are a small share of what the parameters were learned from."""
+    observed = np.concatenate([d[~np.isnan(d)] for d in datas])
+    unit = float(np.std(observed)) if observed.size else 1.0
+    prepared = [_Prepared(d, frame, 0, unit=unit or 1.0) for d in datas]
+    count = sum(t.count for t in prepared)
+    centre = sum(np.where(t.seen, t.X, 0.0).sum(axis=0) for t in prepared) / np.maximum(count, 1)
+    spread = np.concatenate([(t.X - centre)[t.seen] for t in prepared])
+    scale = float(np.std(spread)) if spread.size else 1.0
+    for t in prepared:
+        t.standardise(centre, scale or 1.0)
+    params, trace = _fit_pieces(_pieces(prepared), state_dim, max_iter, tol)
+    fits = []
+    for t in prepared:
+        values, variance = t.to_data(*predict(params, e_step(params, t.Z, t.seen)))
+        if meet_data:
+            values = meets_data(t.data, t.seen, values)
+        fit = TrialFit(values, variance, params, trace)
+        if checks:
+            fold, blackouts = check_folds(t.seen, blackout_checks)
+            folds = []
+            for f in range(FOLDS):
+                hide = fold == f
+                kept = t.seen & ~hide
+                guess, guess_var = t.to_data(*predict(params, e_step(params, np.where(kept, t.Z, 0.0), kept)))
+                folds.append((hide, (meets_data(t.data, kept, guess) if meet_data else guess, guess_var)))
+            _calibrate(fit, t, folds, blackouts)
+        fits.append(fit)
+    return fits
+
+
+def _pieces(prepared: list["_Prepared"]) -> tuple[np.ndarray, np.ndarray]:
+    """The trials' Z cut into pieces [SHARED_PIECE, B, D] (a trial's last piece padded with
+    unseen frames), at most SHARED_FRAMES frames of them, chosen evenly along the trials."""
+    starts = [(t, a) for t in prepared for a in range(0, len(t.Z), SHARED_PIECE)]
+    limit = max(1, SHARED_FRAMES // SHARED_PIECE)
+    if len(starts) > limit:
+        starts = [starts[i] for i in np.unique(np.linspace(0, len(starts) - 1, limit).round().astype(int))]
+    D = prepared[0].Z.shape[1]
+    Y = np.zeros((SHARED_PIECE, len(starts), D))
+    seen = np.zeros(Y.shape, bool)
+    for b, (t, a) in enumerate(starts):
+        n = min(SHARED_PIECE, len(t.Z) - a)
+        Y[:n, b], seen[:n, b] = t.Z[a:a + n], t.seen[a:a + n]
+    return Y, seen
+
+
+def _fit_pieces(pieces: tuple[np.ndarray, np.ndarray], state_dim: int | None, max_iter: int,
+                tol: float) -> tuple[LDSParams, list[float]]:
+    """EM of one model on the pieces [T, B, D] (independent sequences), from `initial` on the
+    pieces end to end, until the log-likelihood's relative gain is below `tol`. The E steps run
+    in batches of pieces whose chains fit LOCKSTEP_ELEMENTS; their Moments add up to the M step
+    of all. Returns the parameters and the log-likelihood before each M step (EM never lowers it)."""
+    Y, seen = pieces
+    T, B, D = Y.shape
+    floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
+    params = initial(Y.swapaxes(0, 1).reshape(T * B, D), seen.swapaxes(0, 1).reshape(T * B, D), state_dim, floor)
+    K = params.A.shape[0]
+    width = max(1, LOCKSTEP_ELEMENTS // (T * K * K))
+    batches = [(Y[:, a:a + width], seen[:, a:a + width], MaskGroups.of(seen[:, a:a + width]))
+               for a in range(0, B, width)]
+    trace = []
+    for it in range(max_iter + 1):
+        total, loglik = None, 0.0
+        for y, s, groups in batches:
+            post = e_step_batch(params, y, s, groups)
+            loglik += post.loglik
+            part = moments(y, s, post, groups)
+            total = part if total is None else total + part
+        trace.append(loglik)
+        if it == max_iter or (it > 0 and abs(trace[-1] - trace[-2]) <= tol * abs(trace[-2])):
+            break
+        progress.step("shared lds EM iteration", it + 1, max_iter)
+        params = total.params(floor)
+    return params, trace
+
+
 def chain_memory(frames: int, columns: int, state_dim: int | None = None) -> int:
     """Bytes of one trial's LDS fit at its peak: about CHAIN_ARRAYS arrays of [frames, K, K] (the E
     step's blocks, inverses, gains, covariances and lag-one covariances, the M step's moments),
@@ -462,18 +592,22 @@ class _Prepared:
     """A trial as fill_trials fits it: in the body's frame (estimated on data of unit size, so
     that it scales with the data), centred and scaled; to_data maps predictions back."""
 
-    def __init__(self, data: np.ndarray, frame: str, chunk_frames: int):
+    def __init__(self, data: np.ndarray, frame: str, chunk_frames: int, unit: float | None = None):
         T, D = data.shape
         self.data = data
         self.seen = seen = ~np.isnan(data)
-        self.unit = float(np.std(data[seen])) or 1.0
+        self.unit = unit or float(np.std(data[seen])) or 1.0
         self.body = bodyframe.estimate(data / self.unit, smooth=1) if frame == "body" and D % 3 == 0 else None
-        X = self.body.to_body(data / self.unit) if self.body is not None else data / self.unit
+        self.X = self.body.to_body(data / self.unit) if self.body is not None else data / self.unit
         self.count = seen.sum(axis=0)
-        self.centre = np.where(seen, X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
-        self.scale = float(np.std(X[seen])) or 1.0
-        self.Z = np.where(seen, (X - self.centre) / self.scale, 0.0)
+        centre = np.where(seen, self.X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
+        self.standardise(centre, float(np.std(self.X[seen])) or 1.0)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
+
+    def standardise(self, centre: np.ndarray, scale: float):
+        """Z, the model's coordinates: X about `centre`, in units of `scale` (0 where missing)."""
+        self.centre, self.scale = centre, scale
+        self.Z = np.where(self.seen, (self.X - centre) / scale, 0.0)
 
     def to_data(self, z_mean, z_var):
         z_mean = z_mean.copy()

@@ -879,8 +879,9 @@ class Local(Method):
     # gaps weighed by their wander, no regression where a gap outgrows the frames its marker is seen in;
     # 6: the PCA predictor's axes with fixed signs (practitioners.principal_axes), markers fitted in mm;
     # 7: black-outs bridged by splines weighted on pretend black-outs (blackouts.py), not the line;
-    # 8: under heavy damage (heavily_damaged) the trial's LDS as a predictor and each gap scored alone
-    version = 8
+    # 8: under heavy damage (heavily_damaged) the trial's LDS as a predictor and each gap scored alone;
+    # 9: with --cycles over two or more files, that LDS is one model shared by the files (shared_dynamics)
+    version = 9
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
@@ -950,17 +951,25 @@ class Local(Method):
         dynamics="on") the trial's LDS is fitted first and given as the `dynamics` predictor."""
         return self.fill_trials([X], [across])[0]
 
-    def fill_trials(self, Xs: list[np.ndarray], acrosses: list | None = None) -> list[LocalFill]:
+    def fill_trials(self, Xs: list[np.ndarray], acrosses: list | None = None,
+                    dynamics: list | None = None) -> list[LocalFill]:
         """fill_trial of each trial, their LDS fits side by side (lds.fill_trials: the same
-        numbers as one by one, in fewer Python-level steps for short trials of one length)."""
+        numbers as one by one, in fewer Python-level steps for short trials of one length).
+        `dynamics`: per trial, a (predictions, checks) pair already made (shared_dynamics) to
+        use instead of the trial's own LDS, or None."""
         from .lds import fill_trials as lds_fill_trials
         acrosses = acrosses or [None] * len(Xs)
+        given = dynamics or [None] * len(Xs)
         heavy = [heavily_damaged(X) for X in Xs]
         wanted = [self._wants_dynamics(X, h) for X, h in zip(Xs, heavy)]
-        fits = iter(lds_fill_trials([X for X, w in zip(Xs, wanted) if w], checks=True) if any(wanted) else [])
+        own = [w and g is None for w, g in zip(wanted, given)]
+        fits = iter(lds_fill_trials([X for X, o in zip(Xs, own) if o], checks=True) if any(own) else [])
         out = []
-        for X, across, h, w in zip(Xs, acrosses, heavy, wanted):
-            fit = next(fits) if w else None
+        for X, across, h, w, g in zip(Xs, acrosses, heavy, wanted, given):
+            fit = g if w else None
+            if w and g is None:
+                own_fit = next(fits)
+                fit = (own_fit.values, own_fit.checks)
             # pooling a marker's pretend-gap errors over its gaps assumes a predictor is the same in
             # each; under heavy damage each gap has its own few neighbours seen through it, and the
             # pooled scores (mostly short gaps') flattered the rigid frames of long ones: HDM_mm, every
@@ -968,8 +977,20 @@ class Local(Method):
             weighting = self.weighting if self.weighting != "auto" else "gap" if h else "marker"
             out.append(local_fill(X, self.neighbours, self.power, self.reach, self.pca, weighting,
                                   factors=self.factors, template=self.template, shape=self.shape, across=across,
-                                  dynamics=None if fit is None else (fit.values, fit.checks)))
+                                  dynamics=fit))
         return out
+
+    def shared_dynamics(self, Xs: list[np.ndarray]) -> list:
+        """Per trial, the `dynamics` pair of fill_trials from one LDS shared by all the trials
+        (lds.fill_shared: repetitions of a movement, whose model learns from all of them), for
+        the trials that want dynamics (_wants_dynamics); None for the others, and for every
+        trial when there are fewer than two (a trial alone keeps its own LDS)."""
+        from .lds import fill_shared
+        wanted = [self._wants_dynamics(X) for X in Xs]
+        if len(Xs) < 2 or not any(wanted):
+            return [None] * len(Xs)
+        fits = fill_shared(Xs, checks=True)
+        return [(f.values, f.checks) if w else None for f, w in zip(fits, wanted)]
 
 
 # of the marker-frames: with every marker losing a tenth of its frames (HDM_bd) the dynamics
