@@ -158,6 +158,20 @@ def test_one_lds_shared_by_short_trials_recovers_it_and_fills_better_than_their_
     assert shared < 1.1 * oracle and shared < 0.85 * own, (shared, oracle, own)  # 0.350, 0.354, 0.451 measured
 
 
+def test_a_shared_fit_with_a_file_that_observes_nothing():
+    """A file of the group with no observed value (a --cycles group's empty take) is left
+    missing, without a warning, and the others are filled."""
+    import warnings
+    rng = np.random.default_rng(4)
+    p, Y = known_lds(rng, T=150)
+    X = Y.copy()
+    X[40:70, :4] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fits = lds.fill_shared([X, np.full((60, Y.shape[1]), np.nan)], max_iter=5, checks=True, frame="lab")
+    assert np.isfinite(fits[0].values).all() and np.isnan(fits[1].values).all()
+
+
 def test_a_black_out_is_filled_from_the_dynamics():
     """Markers on circles (an exact LDS) lose every coordinate for half a second: the fill
     follows the circles, where the straight line across cuts through them."""

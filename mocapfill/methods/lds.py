@@ -596,12 +596,12 @@ class _Prepared:
         T, D = data.shape
         self.data = data
         self.seen = seen = ~np.isnan(data)
-        self.unit = unit or float(np.std(data[seen])) or 1.0
+        self.unit = unit or (float(np.std(data[seen])) if seen.any() else 0.0) or 1.0
         self.body = bodyframe.estimate(data / self.unit, smooth=1) if frame == "body" and D % 3 == 0 else None
         self.X = self.body.to_body(data / self.unit) if self.body is not None else data / self.unit
         self.count = seen.sum(axis=0)
         centre = np.where(seen, self.X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
-        self.standardise(centre, float(np.std(self.X[seen])) or 1.0)
+        self.standardise(centre, (float(np.std(self.X[seen])) if seen.any() else 0.0) or 1.0)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
 
     def standardise(self, centre: np.ndarray, scale: float):
