@@ -351,8 +351,12 @@ class _EMRun:
     def took(self, post: Posterior):
         self.post = post
         self.trace.append(post.loglik)
-        if len(self.trace) > 1 and abs(self.trace[-1] - self.trace[-2]) <= self.tol * abs(self.trace[-2]):
-            self.done = True
+        self.done = converged(self.trace, self.tol)
+
+
+def converged(trace: list[float], tol: float) -> bool:
+    """Whether EM's last step gained less than `tol` of the log-likelihood, relatively."""
+    return len(trace) > 1 and abs(trace[-1] - trace[-2]) <= tol * abs(trace[-2])
 
 
 def _posteriors(runs: list[_EMRun]):
@@ -485,7 +489,8 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     frames of pieces, spread evenly over the trials, which bounds the time and memory of a
     large archive), and each trial is then smoothed whole under them. A clip's own LDS learns
     K^2 + 2 K D numbers from a few hundred frames, half of them missing, and overfits (the 160
-    HDM05 clips with every marker losing half its frames: 66.8 mm, one model for all 35 mm).
+    HDM05 clips with every marker losing half its frames, a development mask: 66.8 mm, one model
+    for all 33.3 mm).
 
     With `checks`, every observed entry is also predicted with it hidden: the E step of each
     check fold (check_folds) under the shared parameters, which are not refitted. fill_trial's
@@ -559,7 +564,7 @@ def _fit_pieces(pieces: tuple[np.ndarray, np.ndarray], state_dim: int | None, ma
             part = moments(y, s, post, groups)
             total = part if total is None else total + part
         trace.append(loglik)
-        if it == max_iter or (it > 0 and abs(trace[-1] - trace[-2]) <= tol * abs(trace[-2])):
+        if it == max_iter or converged(trace, tol):
             break
         progress.step("shared lds EM iteration", it + 1, max_iter)
         params = total.params(floor)
