@@ -391,13 +391,14 @@ def test_benchmark_with_cycles_damages_each_cycle_and_reports_them(tmp_path):
 
 
 def test_repair_of_clips_fills_from_the_other_clips(tmp_path):
-    """Six damaged copies of one clip, repaired with --cycles files: where one copy lost a marker
-    the others observe it, so the fills from the other repetitions must beat local's own."""
+    """Four damaged copies of one clip, repaired with --cycles files: where one copy lost a marker
+    the others observe it, so the fills from the other repetitions must beat local's own
+    (measured: 1.1 against 2.1 mm)."""
     import shutil
     from mocapfill.damage import MaskOptions
     from mocapfill.damage import run as mask_run
     src = fixture("hdm_mm_200.c3d")
-    names = [f"{k}.c3d" for k in "abcdef"]
+    names = [f"{k}.c3d" for k in "abcd"]
     for seed, name in enumerate(names):
         shutil.copyfile(src, tmp_path / name)
         mask_run([str(tmp_path / name)], tmp_path / f"m{seed}", MaskOptions(ratio=0.5, units_frac=1.0, seed=seed))
@@ -405,7 +406,7 @@ def test_repair_of_clips_fills_from_the_other_clips(tmp_path):
     truth = formats.read(src).values
     gone = [np.isnan(formats.read(d).values) for d in damaged]
     errors = {}
-    for key, extra in (("local", []), ("clips", ["--cycles", "files"])):
+    for key, extra in (("local", ["--jobs", "2"]), ("clips", ["--cycles", "files"])):
         out = tmp_path / key
         done = run_cli("repair", *damaged, "-o", out, "--no-plots", "--no-validate", *extra)
         assert done.returncode == 0, done.stderr

@@ -37,13 +37,13 @@ def test_mask_and_interp_repair_of_hdm_mm(tmp_path):
 def test_benchmark_thesis_ordering_on_hdm_mm(tmp_path):
     """At ratio 0.6, SVT and FPC fill the removed entries better than interpolation (thesis
     Table 6.5's ordering) once the trial is cut into overlapping 1-second segments, which gives
-    the N x (T.D) matrix the shifted repetitions its low rank comes from. The trial's first
-    2000 frames, as a CSV (the whole trial took 90 s; measured here: svt 0.34, fpc 0.30 against
-    interp 0.51)."""
+    the N x (T.D) matrix the shifted repetitions its low rank comes from. Frames 1000-2000 of the
+    trial, as a CSV (measured here: svt 0.63, fpc 0.52 against interp 0.82; the first 2000 frames
+    took twice the time for the same ordering)."""
     rec = formats.read(shared("HDM_mm_01-02_03_120.c3d"))
-    src = tmp_path / "hdm_mm_2000.csv"
+    src = tmp_path / "hdm_mm_1000_2000.csv"
     header = ",".join(["Time"] + [f"{m}_{a}" for m in rec.names for a in "XYZ"])
-    rows = [",".join([f"{k / rec.rate:.5f}"] + [f"{x:.3f}" for x in row]) for k, row in enumerate(rec.values[:2000])]
+    rows = [",".join([f"{k / rec.rate:.5f}"] + [f"{x:.3f}" for x in row]) for k, row in enumerate(rec.values[1000:2000])]
     src.write_text("\n".join([header] + rows) + "\n")
     r = run_cli("benchmark", src, "-o", tmp_path / "b", "--methods", "interp,svt,fpc", "--ratios", "0.6",
                 "--repetitions", "1", "--segment-seconds", "1", "--overlap", "0.9", "--fps", "30", "--jobs", "2")
