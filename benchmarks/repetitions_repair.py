@@ -3,13 +3,17 @@
 repetitions, damaged as a user meets it (`mocapfill mask`), scored against the ground truth (mm).
 
     python benchmarks/repetitions_repair.py --set cuts [--seeds 1,2] [--units-fracs 1.0,0.2]
-        [--ratio 0.5] [--out docs/results/repetitions-repair]
+        [--ratio 0.5] [--repairs local,cycles,classes] [--out docs/results/repetitions-repair]
 
 Sets:
 - `cuts`: the HDM05 cut clips of the 8 classes of the thesis-style experiment (classes.csv; the
   8 with most clips, see docs), every file one repetition (`--cycles files`);
 - `treadmill`: the treadmill walk of gait/, cut at its left foot strikes
   (`--cycles "events:Foot Strike:Left"`).
+Repairs (`--repairs`, default `local,cycles`): `local` is the plain `mocapfill repair`, `cycles` adds
+`--cycles SPEC`, `classes` gives `--cycles table:CUTS.csv` instead, a cut table of each file whole
+with its class (the set's labels: classes.csv for the clips), so the files of a movement share
+their dynamics model. The ratio column is to `local` when it ran.
 Damage: `mask --ratio R --units-frac F --segment-seconds 2` (F = 1: every marker damaged).
 Prints per damage the RMSE over the removed coordinates (mean and std over the seeds) overall
 and per class, and the wall time; with --out writes summary.md there.
@@ -62,6 +66,7 @@ def main():
     ap.add_argument("--seeds", default="1,2")
     ap.add_argument("--ratio", type=float, default=0.5)
     ap.add_argument("--units-fracs", default="1.0,0.2")
+    ap.add_argument("--repairs", default="local,cycles")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     files, classes, spec = SETS[args.set]()
@@ -74,7 +79,8 @@ def main():
     lines += [header, "|" + "---|" * (5 + len(names))]
     print("\n".join(lines), flush=True)
     for frac in (float(f) for f in args.units_fracs.split(",")):
-        scores = {"local": [], "local --cycles": []}
+        keys = {"local": "local", "cycles": "local --cycles", "classes": "local --cycles table"}
+        scores = {keys[k]: [] for k in args.repairs.split(",")}
         per_class = {k: {n: [] for n in names} for k in scores}
         seconds = {k: [] for k in scores}
         for seed in seeds:
@@ -83,8 +89,14 @@ def main():
                 mask_run(files, tmp / "m", MaskOptions(ratio=args.ratio, units_frac=frac, segment_seconds=2.0,
                                                        seed=seed))
                 masked = [str(tmp / "m" / Path(f).name) for f in files]
-                for key, options in (("local", RepairOptions(seed=seed, plots=False, jobs=2)),
-                                     ("local --cycles", RepairOptions(seed=seed, plots=False, cycles=spec))):
+                table = tmp / "cuts.csv"
+                table.write_text("path,start,stop,class\n" + "".join(
+                    f"{Path(f).name},0,{formats.read(f).frames},{c}\n" for f, c in zip(files, classes)))
+                runs = {"local": RepairOptions(seed=seed, plots=False, jobs=2),
+                        "local --cycles": RepairOptions(seed=seed, plots=False, cycles=spec),
+                        "local --cycles table": RepairOptions(seed=seed, plots=False, cycles=f"table:{table}")}
+                for key in scores:
+                    options = runs[key]
                     started = time.perf_counter()
                     repair_run(masked, tmp / key.replace(" ", ""), options)
                     seconds[key].append(time.perf_counter() - started)
@@ -98,9 +110,9 @@ def main():
                     scores[key].append(float(np.sqrt(np.nanmean(flat ** 2))))
         for key in scores:
             r = np.array(scores[key])
-            ratio = r / np.array(scores["local"])
+            ratio = f"{np.mean(r / np.array(scores['local'])):.2f}" if "local" in scores else "-"
             cls = " | ".join(f"{np.sqrt(np.nanmean(np.concatenate(per_class[key][n]) ** 2)):.1f}" for n in names)
-            row = (f"| {frac:g} | `{key}` | {r.mean():.1f} ({r.std():.1f}) | {ratio.mean():.2f} | {cls} | "
+            row = (f"| {frac:g} | `{key}` | {r.mean():.1f} ({r.std():.1f}) | {ratio} | {cls} | "
                    f"{np.mean(seconds[key]):.0f} |")
             lines.append(row)
             print(row, flush=True)

@@ -55,6 +55,16 @@ class Cycles:
     def found(self) -> bool:
         return bool(self.spans)
 
+    @property
+    def movement(self) -> str | None:
+        """The class of most of the trial's cycle frames, or None when its cycles name none: the
+        trials of one movement share one dynamics model under heavy damage (local.shared_dynamics)."""
+        frames: dict = {}
+        for (a, b), c in zip(self.spans, self.classes):
+            if c is not None:
+                frames[c] = frames.get(c, 0) + b - a
+        return max(frames, key=frames.get) if frames else None
+
 
 def parse(text: str | None) -> CycleSpec | None:
     if text is None or text == "":

@@ -124,12 +124,13 @@ class Scan:
 
 
 def repair_group(results: list[FileResult], targets: dict, keep: set, options: RepairOptions, seed: int,
-                 donors: dict | None = None, stamps: dict | None = None, spans: dict | None = None) -> list[FileResult]:
+                 donors: dict | None = None, stamps: dict | None = None, spans: dict | None = None,
+                 movements: dict | None = None) -> list[FileResult]:
     """Read, fit and write one group of files (run in a worker): each output is written as soon
     as the group is fitted, so a crash loses only the groups that were running. `donors` names,
     per file, the other files of its marker set that observe a marker it never does; `stamps`
     the fingerprint of each file's output (inputs and options), recorded beside it; `spans` each
-    file's cycles (--cycles)."""
+    file's cycles (--cycles) and `movements` the class of each file's cycles (a cut table's)."""
     paths = [r.input for r in results]
     recordings = [formats.read(p, rate=options.rate, units=options.units) for p in paths]
     if len(recordings) > 1 or options.common_markers:
@@ -138,9 +139,10 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
         # still written whole, in its own order
         recordings = [sub if sub is full else _restricted(full, sub) for full, sub in zip(recordings, matched)]
     cycle_spans = [spans[p] for p in paths] if spans is not None else None
+    classes = [movements.get(p) for p in paths] if movements else None
     name = Path(paths[0]).name + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
     with progress.stage(name):
-        filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans)
+        filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans, classes)
     out = []
     for k, (p, r, values) in enumerate(zip(paths, recordings, filled_values)):
         result = dataclasses.replace(results[k], validation=checks[k])
@@ -202,21 +204,23 @@ def _deliver(recording: Recording, values: np.ndarray, target: Path, sides: dict
         result.uncertainty = result.plot = None
 
 
-def _fit_observed(recordings: list[Recording], options: RepairOptions, seed: int, spans: list | None = None):
+def _fit_observed(recordings: list[Recording], options: RepairOptions, seed: int, spans: list | None = None,
+                  movements: list | None = None):
     """_fit_group without the markers no file of the group observes (they come back as NaN, and
     their names are returned: `repair_group` fills them from donors or reports them)."""
     if recordings[0].kind != "markers":
-        return (*_fit_group(recordings, options, seed, spans), [])
+        return (*_fit_group(recordings, options, seed, spans, movements), [])
     seen = set()
     for r in recordings:
         seen |= set(r.names) - set(pipeline.unobserved_markers(r))
     names = recordings[0].names
     absent = [n for n in names if n not in seen]
     if not absent:
-        return (*_fit_group(recordings, options, seed, spans), [])
+        return (*_fit_group(recordings, options, seed, spans, movements), [])
     present = [n for n in names if n in seen]
     cols = np.concatenate([np.arange(3 * i, 3 * i + 3) for i, n in enumerate(names) if n in seen])
-    values, sds, note, checks = _fit_group([r.select_markers(present) for r in recordings], options, seed, spans)
+    values, sds, note, checks = _fit_group([r.select_markers(present) for r in recordings], options, seed, spans,
+                                           movements)
 
     def expand(arrays):
         out = []
@@ -279,7 +283,8 @@ def _donors(sets: list[list[str]], scans: dict) -> dict:
     return out
 
 
-def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, spans: list | None = None):
+def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, spans: list | None = None,
+               movements: list | None = None):
     """Fill a group's gaps from every observed value (what is written) and, with --validate, fit
     it again with about 3 % of the observed values hidden, only to measure the error on those:
     the estimate never changes the written fills. `spans` (--cycles) are each file's cycles: a
@@ -306,7 +311,7 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
 
     def fill(values, method=method):
         if across:
-            return _fill_local_across(recordings, [values], method, spans)[0]
+            return _fill_local_across(recordings, [values], method, spans, movements)[0]
         return _fill(recordings, values, method, seed, processing, fit_spans)
 
     checks = [None] * len(recordings)
@@ -317,7 +322,8 @@ def _fit_group(recordings: list[Recording], options: RepairOptions, seed: int, s
         # the fill and the validation fit side by side: each file's two LDS fits (under heavy
         # damage) share their E steps (lds.fill_trials), with the numbers of one after the other
         with progress.stage("fill and validation fit"):
-            filled, check = _fill_local_across(recordings, [[r.values for r in recordings], held_out], method, spans)
+            filled, check = _fill_local_across(recordings, [[r.values for r in recordings], held_out], method, spans,
+                                               movements)
     elif options.validate and _side_by_side(recordings, method):
         # the fill and the validation fit in two processes, with the numbers of one after the other
         with progress.stage("fill and validation fit"):
@@ -361,7 +367,7 @@ def _side_by_side(recordings: list[Recording], method) -> bool:
             and 2 * method.fit_memory(values) <= pipeline.available_memory() and method.costly(values))
 
 
-def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.Filled]:
+def _fill_local_across(recordings, value_sets, method, spans, movements=None) -> list[pipeline.Filled]:
     """`local` with a third predictor: every cycle of the group's files predicted from the other
     cycles (methods/repetitions.py), weighted against the rigid and PCA fills by the same
     pretend-gap errors. Frames outside every cycle get the two usual predictors. Fitted in mm,
@@ -371,8 +377,8 @@ def _fill_local_across(recordings, value_sets, method, spans) -> list[pipeline.F
     to_mm = pipeline.to_mm(recordings)
     mm = [[v * to_mm for v in values] for values in value_sets]
     predicted = [repetitions.predictions(files, spans, rates=[r.rate for r in recordings]) for files in mm]
-    # under heavy damage, one LDS learned from all the files (each set's own), in two processes
-    dynamics = parallel.side_by_side(method.shared_dynamics, [(files,) for files in mm])
+    # under heavy damage, an LDS learned from all the files of a movement (each set's own), in two processes
+    dynamics = parallel.side_by_side(method.shared_dynamics, [(files, movements) for files in mm])
     # the files are filled one by one once the repetitions are predicted: in two processes when
     # this task has the machine (the 12 gait trials: 136 s one after another), each file's sets
     # together (local.fill_trials)
@@ -543,6 +549,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         # holds the groups being fitted, never the whole archive
         scans: dict[str, Scan] = {}
         spans: dict[str, list] = {}  # --cycles: each file's cycles, found now so a bad file fails alone
+        movements: dict[str, str | None] = {}  # and the class of its cycles (a cut table's)
         for p in [p for p in paths if results[p].error is None]:
             try:
                 recording = formats.read(p, rate=options.rate, units=options.units)
@@ -550,6 +557,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
                 if spec is not None:
                     found = cycles.find(recording, spec, table)
                     spans[p] = found.spans
+                    movements[p] = found.movement
                     results[p].note = found.note
             except MocapfillError as exc:
                 results[p].error = str(exc)
@@ -596,7 +604,8 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         groups = [g for g in groups if not set(g) <= done_before]
         tasks = [([results[p] for p in g], {p: targets[p] for p in g}, {p for p in g if p in done_before},
                   options, int(prints[tuple(g)][:15], 16), {p: donors.get(p, {}) for p in g},
-                  {p: stamps[p] for p in g}, {p: spans[p] for p in g} if spec is not None else None)
+                  {p: stamps[p] for p in g}, {p: spans[p] for p in g} if spec is not None else None,
+                  {p: movements[p] for p in g} if spec is not None else None)
                  for g in groups]
 
         def collect(index, outcome):

@@ -281,6 +281,38 @@ def test_files_share_one_lds_under_heavy_damage(monkeypatch):
     assert rmse["shared"] < 0.6 * rmse["without"], rmse  # 8.1 against 40.3 mm measured
 
 
+def test_the_files_of_a_movement_share_its_own_lds():
+    """With a class per file (a cut table's), the files of a class held by two or more share that
+    class's LDS; a file of a class of its own, or of none, shares the model of all the files."""
+    from types import SimpleNamespace
+
+    from mocapfill.methods import lds
+    truth = _oscillating_markers()
+    trials = []
+    for shift in (0, 9, 17, 30):
+        X = truth.copy().reshape(400, 12, 3)
+        for m in range(12):
+            for start in range(5 + shift + 4 * m, 370, 50):
+                X[start:start + 25, m] = np.nan
+        trials.append(X.reshape(400, 36))
+    calls = []
+
+    def fake(datas, **options):  # which trials are fitted together (the fit itself: the test above)
+        fits = [SimpleNamespace(values=np.zeros_like(d), checks=np.zeros_like(d)) for d in datas]
+        calls.append(([next(k for k, t in enumerate(trials) if t is d) for d in datas], fits))
+        return fits
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(lds, "fill_shared", fake)
+        pairs = L.Local().shared_dynamics(trials, ["walk", "walk", "run", None])
+        assert len(calls) == 2 and L.Local().shared_dynamics(trials) and len(calls) == 3
+    # the two walks together, then all four for the run and the unlabelled file; without classes
+    # one model of all
+    assert [members for members, _ in calls] == [[0, 1], [0, 1, 2, 3], [0, 1, 2, 3]]
+    (_, walks), (_, everyone), _ = calls
+    for k, fit in ((0, walks[0]), (1, walks[1]), (2, everyone[2]), (3, everyone[3])):
+        assert pairs[k][0] is fit.values and pairs[k][1] is fit.checks
+
+
 def test_template_fill_places_a_never_seen_marker_from_other_trials():
     """The same rigid body in two trials: a marker the target never sees is placed exactly."""
     donor = rigid_body_trial(seed=7)
