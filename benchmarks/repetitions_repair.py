@@ -71,7 +71,9 @@ def main():
     args = ap.parse_args()
     files, classes, spec = SETS[args.set]()
     seeds = [int(s) for s in args.seeds.split(",")]
-    lines = [f"Set `{args.set}`: {len(files)} files, `--cycles {spec}`; damage `mask --ratio {args.ratio} "
+    given = f"`--cycles {spec}`" + (" (`classes`: a cut table of the files with their classes)"
+                                     if "classes" in args.repairs.split(",") else "")
+    lines = [f"Set `{args.set}`: {len(files)} files, {given}; damage `mask --ratio {args.ratio} "
              f"--units-frac F --segment-seconds 2`, seeds {seeds}. RMSE over the removed coordinates, mm, "
              f"mean (std) over the seeds.", ""]
     names = sorted(set(classes))

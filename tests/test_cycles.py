@@ -98,6 +98,8 @@ def test_cut_table_frames_seconds_and_classes(tmp_path):
     r = _recording(np.zeros((200, 3)), rate=100.0)
     found = cycles.find(r, cycles.parse(f"table:{table}"), parsed)
     assert found.spans == [(0, 40), (50, 100)] and found.classes == ["a", "b"]
+    assert found.movement == "b"  # the class of most of its cycle frames (50 against 40)
+    assert cycles.Cycles([(0, 40)], [None]).movement is None
     with pytest.raises(InputError, match="other.c3d, not among"):
         cycles.check_table_files(parsed, ["trial.c3d"])
     cycles.check_table_files(parsed, ["x/trial.c3d", "other.c3d"])
@@ -227,6 +229,31 @@ def test_body_frame_fill_maps_back_to_the_lab():
 
 
 # ---------------------------------------------------------------- the command line
+
+def test_a_cut_tables_classes_reach_the_shared_dynamics(tmp_path, monkeypatch):
+    """repair --cycles table:FILE.csv gives local each file's class (its cycles' movement), in
+    the group's order, so the files of a movement share their dynamics model."""
+    from mocapfill.methods.local import Local
+    from mocapfill.repair import RepairOptions
+    from mocapfill.repair import run as repair_run
+    seen = []
+    real = Local.shared_dynamics
+
+    def spy(self, Xs, movements=None):
+        seen.append(list(movements))
+        return real(self, Xs, movements)
+    monkeypatch.setattr(Local, "shared_dynamics", spy)
+    src = fixture("gait-header.csv")
+    frames = formats.read(src).frames
+    paths = []
+    for name in ("a", "b", "c"):
+        (tmp_path / f"{name}.csv").write_bytes(src.read_bytes())
+        paths.append(str(tmp_path / f"{name}.csv"))
+    table = tmp_path / "cuts.csv"
+    table.write_text(f"path,start,stop,class\na.csv,0,{frames},walk\nb.csv,0,{frames},run\nc.csv,0,{frames},walk\n")
+    repair_run(paths, tmp_path / "out", RepairOptions(plots=False, validate=False, cycles=f"table:{table}"))
+    assert seen == [["walk", "run", "walk"]]
+
 
 def test_repair_with_a_cut_table_fits_cycles_and_fills_the_rest(tmp_path):
     src = fixture("hdm_mm_200.c3d")

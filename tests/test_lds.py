@@ -128,6 +128,18 @@ def test_moments_of_batches_add_up_to_the_m_step_of_all():
         np.testing.assert_allclose(getattr(split, name), getattr(whole, name), rtol=1e-8, atol=1e-12)
 
 
+def short_trial_damage(trials, rng, last_start, blackout):
+    """Each trial with a fifth of its entries missing and a black-out of `blackout` frames
+    starting between frame 5 and `last_start`."""
+    damaged = []
+    for Y in trials:
+        seen = rng.random(Y.shape) > 0.2
+        start = rng.integers(5, last_start)
+        seen[start:start + blackout] = False
+        damaged.append(np.where(seen, Y, np.nan))
+    return damaged
+
+
 def test_one_lds_shared_by_short_trials_recovers_it_and_fills_better_than_their_own():
     """24 trials of 30 frames drawn from one known LDS (30 coordinates), a fifth of their entries
     missing and a black-out each: the shared model's EM never lowers the likelihood and
@@ -137,12 +149,7 @@ def test_one_lds_shared_by_short_trials_recovers_it_and_fills_better_than_their_
     rng = np.random.default_rng(3)
     truth, _ = known_lds(rng, T=2, D=30)
     trials = [draw(truth, 30, rng) for _ in range(24)]
-    damaged = []
-    for Y in trials:
-        seen = rng.random(Y.shape) > 0.2
-        start = rng.integers(5, 17)
-        seen[start:start + 8] = False
-        damaged.append(np.where(seen, Y, np.nan))
+    damaged = short_trial_damage(trials, rng, 17, 8)
     known_k = lds.fill_shared(damaged, state_dim=4, max_iter=60, tol=1e-10, frame="lab")
     trace = np.array(known_k[0].trace)
     assert (np.diff(trace) >= -1e-7 * np.abs(trace[1:])).all() and trace[-1] > trace[0]
@@ -156,6 +163,34 @@ def test_one_lds_shared_by_short_trials_recovers_it_and_fills_better_than_their_
     own = err([f.values for f in lds.fill_trials(damaged, max_iter=60, tol=1e-10, frame="lab")])
     shared = err([f.values for f in lds.fill_shared(damaged, max_iter=60, tol=1e-10, frame="lab")])
     assert shared < 1.1 * oracle and shared < 0.85 * own, (shared, oracle, own)  # 0.350, 0.354, 0.451 measured
+
+
+def test_groups_of_a_shared_fit_learn_their_own_dynamics_from_the_model_of_all():
+    """Trials of two movements (two known LDSs, 4 states each) in one shared fit limited to 4
+    states: one model for all cannot hold both, each group's model (EM continued from it on the
+    group's pieces) can. Its EM never lowers the likelihood, and a trial of no group keeps the
+    model of all."""
+    rng = np.random.default_rng(5)
+    a, _ = known_lds(rng, T=2, D=30)
+    b, _ = known_lds(rng, T=2, D=30)
+    b.A[:2, :2] = 0.97 * np.array([[np.cos(0.4), -np.sin(0.4)], [np.sin(0.4), np.cos(0.4)]])
+    models = [a] * 10 + [b] * 10
+    trials = [draw(p, 40, rng) for p in models]
+    damaged = short_trial_damage(trials, rng, 25, 10)
+    labels = ["a"] * 10 + ["b"] * 9 + [None]
+    one = lds.fill_shared(damaged, state_dim=4, frame="lab")
+    grouped = lds.fill_shared(damaged, state_dim=4, frame="lab", groups=labels)
+
+    def err(fills):  # over the trials of the two groups
+        return np.sqrt(np.mean(np.concatenate([(f - Y)[np.isnan(d)] for f, Y, d in zip(fills, trials[:19], damaged)]) ** 2))
+    oracle = err([lds.predict(p, lds.e_step(p, np.nan_to_num(d), ~np.isnan(d)))[0] for p, d in zip(models, damaged)])
+    one_err, grouped_err = err([f.values for f in one]), err([f.values for f in grouped])
+    assert grouped_err < 1.3 * oracle and grouped_err < 0.6 * one_err, (grouped_err, oracle, one_err)  # 0.395, 0.336, 1.025
+    for k in (0, 10):
+        trace = np.array(grouped[k].trace)
+        assert len(trace) == lds.GROUP_ITER + 1 and (np.diff(trace) >= -1e-7 * np.abs(trace[1:])).all()
+    assert grouped[0].params is grouped[9].params and grouped[0].params is not grouped[10].params
+    assert np.array_equal(grouped[19].params.A, one[19].params.A) and np.array_equal(grouped[19].values, one[19].values)
 
 
 def test_a_shared_fit_with_a_file_that_observes_nothing():

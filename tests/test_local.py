@@ -282,35 +282,38 @@ def test_files_share_one_lds_under_heavy_damage(monkeypatch):
 
 
 def test_the_files_of_a_movement_share_its_own_lds():
-    """With a class per file (a cut table's), the files of a class held by two or more share that
-    class's LDS; a file of a class of its own, or of none, shares the model of all the files."""
+    """With a class per file (a cut table's), local asks fill_shared for a model per class (its
+    `groups`), and gives each heavily damaged file its own fit's pair; without classes, one model
+    for all."""
     from types import SimpleNamespace
 
     from mocapfill.methods import lds
     truth = _oscillating_markers()
     trials = []
-    for shift in (0, 9, 17, 30):
+    for shift in (0, 9, 17):
         X = truth.copy().reshape(400, 12, 3)
         for m in range(12):
             for start in range(5 + shift + 4 * m, 370, 50):
                 X[start:start + 25, m] = np.nan
         trials.append(X.reshape(400, 36))
+    light = truth.copy()
+    light[100:140, 0:3] = np.nan
+    trials.append(light)
     calls = []
 
-    def fake(datas, **options):  # which trials are fitted together (the fit itself: the test above)
-        fits = [SimpleNamespace(values=np.zeros_like(d), checks=np.zeros_like(d)) for d in datas]
-        calls.append(([next(k for k, t in enumerate(trials) if t is d) for d in datas], fits))
+    def fake(datas, **options):  # what local asks for (the fit itself: test_lds)
+        fits = [SimpleNamespace(values=np.full_like(d, k), checks=np.full_like(d, -k)) for k, d in enumerate(datas)]
+        calls.append((len(datas), options.get("groups"), fits))
         return fits
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(lds, "fill_shared", fake)
-        pairs = L.Local().shared_dynamics(trials, ["walk", "walk", "run", None])
-        assert len(calls) == 2 and L.Local().shared_dynamics(trials) and len(calls) == 3
-    # the two walks together, then all four for the run and the unlabelled file; without classes
-    # one model of all
-    assert [members for members, _ in calls] == [[0, 1], [0, 1, 2, 3], [0, 1, 2, 3]]
-    (_, walks), (_, everyone), _ = calls
-    for k, fit in ((0, walks[0]), (1, walks[1]), (2, everyone[2]), (3, everyone[3])):
-        assert pairs[k][0] is fit.values and pairs[k][1] is fit.checks
+        pairs = L.Local().shared_dynamics(trials, ["walk", "walk", "run", "walk"])
+        assert L.Local().shared_dynamics(trials)[0] is not None
+    assert [(n, groups) for n, groups, _ in calls] == [(4, ["walk", "walk", "run", "walk"]), (4, None)]
+    fits = calls[0][2]
+    for k in range(3):
+        assert pairs[k][0] is fits[k].values and pairs[k][1] is fits[k].checks
+    assert pairs[3] is None  # lightly damaged: no dynamics predictor
 
 
 def test_template_fill_places_a_never_seen_marker_from_other_trials():

@@ -881,7 +881,7 @@ class Local(Method):
     # 7: black-outs bridged by splines weighted on pretend black-outs (blackouts.py), not the line;
     # 8: under heavy damage (heavily_damaged) the trial's LDS as a predictor and each gap scored alone;
     # 9: with --cycles over two or more files, that LDS is one model shared by the files (shared_dynamics);
-    # 10: one per movement class when a cut table names the files' classes
+    # 10: one per movement class (continued from the model of all) when a cut table names classes
     version = 10
     single_trial = True
     has_variance = True
@@ -982,29 +982,18 @@ class Local(Method):
         return out
 
     def shared_dynamics(self, Xs: list[np.ndarray], movements: list | None = None) -> list:
-        """Per trial, the `dynamics` pair of fill_trials from an LDS shared by the trials of its
-        movement (lds.fill_shared: repetitions of a movement, whose model learns from all of them),
-        for the trials that want dynamics (_wants_dynamics); None for the others, and for every
+        """Per trial, the `dynamics` pair of fill_trials from an LDS shared by the trials
+        (lds.fill_shared: repetitions of a movement, whose model learns from all of them), for
+        the trials that want dynamics (_wants_dynamics); None for the others, and for every
         trial when there are fewer than two (a trial alone keeps its own LDS). `movements`: a
-        class per trial (a cut table's) or None. The trials of a class held by two or more share
-        its model; the others (no class, or a class of their own) share one model of all the
-        trials. On a development mask of the 160 HDM05 clips of 8 classes, every marker losing
-        half its frames, the LDS alone was 33.3 mm off with one model for all, 29.1 per class."""
+        class per trial (a cut table's) or None; the trials of a class held by two or more get
+        that class's model, continued from the model of all (fill_shared's `groups`)."""
         from .lds import fill_shared
         wanted = [self._wants_dynamics(X) for X in Xs]
         if len(Xs) < 2 or not any(wanted):
             return [None] * len(Xs)
-        movements = list(movements) if movements is not None else [None] * len(Xs)
-        counts = {m: movements.count(m) for m in movements}
-        keys = [m if m is not None and counts[m] >= 2 else None for m in movements]
-        out = [None] * len(Xs)
-        for key in dict.fromkeys(k for k, w in zip(keys, wanted) if w):
-            members = [k for k in range(len(Xs)) if keys[k] == key] if key is not None else list(range(len(Xs)))
-            fits = fill_shared([Xs[k] for k in members], checks=True)
-            for k, f in zip(members, fits):
-                if wanted[k] and keys[k] == key:
-                    out[k] = (f.values, f.checks)
-        return out
+        fits = fill_shared(Xs, checks=True, groups=movements)
+        return [(f.values, f.checks) if w else None for f, w in zip(fits, wanted)]
 
 
 # of the marker-frames: with every marker losing a tenth of its frames (HDM_bd) the dynamics
