@@ -143,10 +143,10 @@ def test_a_batch_goes_on_past_an_all_missing_file_and_a_failing_fit(tmp_path, mo
     damaged_copy(fixture("hdm_mm_200.c3d"), crash)
     real = repair._fit_group
 
-    def flaky(recordings, options, seed, spans=None):  # a bug in a method, on one file only
+    def flaky(recordings, *args):  # a bug in a method, on one file only
         if recordings[0].path.endswith("crash.c3d"):
             raise ValueError("need at least one array to concatenate")
-        return real(recordings, options, seed, spans)
+        return real(recordings, *args)
 
     monkeypatch.setattr(repair, "_fit_group", flaky)
     out = tmp_path / "out"
