@@ -80,8 +80,11 @@ def main():
     header = "| F | repair | RMSE | ratio to local | " + " | ".join(n[:12] for n in names) + " | seconds |"
     lines += [header, "|" + "---|" * (5 + len(names))]
     print("\n".join(lines), flush=True)
+    keys = {"local": "local", "cycles": "local --cycles", "classes": "local --cycles table"}
+    # the cut table of `classes`: each file whole, with its label (the masked copies keep the names)
+    cut_table = "path,start,stop,class\n" + "".join(
+        f"{Path(f).name},0,{formats.read(f).frames},{c}\n" for f, c in zip(files, classes))
     for frac in (float(f) for f in args.units_fracs.split(",")):
-        keys = {"local": "local", "cycles": "local --cycles", "classes": "local --cycles table"}
         scores = {keys[k]: [] for k in args.repairs.split(",")}
         per_class = {k: {n: [] for n in names} for k in scores}
         seconds = {k: [] for k in scores}
@@ -92,8 +95,7 @@ def main():
                                                        seed=seed))
                 masked = [str(tmp / "m" / Path(f).name) for f in files]
                 table = tmp / "cuts.csv"
-                table.write_text("path,start,stop,class\n" + "".join(
-                    f"{Path(f).name},0,{formats.read(f).frames},{c}\n" for f, c in zip(files, classes)))
+                table.write_text(cut_table)
                 runs = {"local": RepairOptions(seed=seed, plots=False, jobs=2),
                         "local --cycles": RepairOptions(seed=seed, plots=False, cycles=spec),
                         "local --cycles table": RepairOptions(seed=seed, plots=False, cycles=f"table:{table}")}

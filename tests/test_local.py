@@ -253,19 +253,23 @@ def test_lds_checks_are_cross_fitted():
     assert 3 * in_sample < crossed < 0.7 * spread, (in_sample, crossed, spread)  # 0.71, 6.4, 10.0 mm measured
 
 
+def _every_marker_damaged(truth, shift):
+    """The 400-frame, 12-marker trial with every marker losing 25 of every 50 frames, each
+    marker's gaps 4 frames after the previous one's, all `shift` frames later (heavily damaged)."""
+    X = truth.copy().reshape(400, 12, 3)
+    for m in range(12):
+        for start in range(5 + shift + 4 * m, 370, 50):
+            X[start:start + 25, m] = np.nan
+    return X.reshape(400, 36)
+
+
 def test_files_share_one_lds_under_heavy_damage(monkeypatch):
     """With two or more files (--cycles), the heavily damaged ones get their dynamics predictor
     from one LDS fitted to all of them (lds.fill_shared), the lightly damaged ones none, and a
     file alone keeps its own; fill_trials given those pairs fits no LDS of its own."""
     from mocapfill.methods import lds
     truth = _oscillating_markers()
-    heavy = []
-    for shift in (0, 17):
-        X = truth.copy().reshape(400, 12, 3)
-        for m in range(12):
-            for start in range(5 + shift + 4 * m, 370, 50):
-                X[start:start + 25, m] = np.nan
-        heavy.append(X.reshape(400, 36))
+    heavy = [_every_marker_damaged(truth, shift) for shift in (0, 17)]
     light = truth.copy()
     light[100:140, 0:3] = np.nan
     method = L.Local()
@@ -289,13 +293,7 @@ def test_the_files_of_a_movement_share_its_own_lds():
 
     from mocapfill.methods import lds
     truth = _oscillating_markers()
-    trials = []
-    for shift in (0, 9, 17):
-        X = truth.copy().reshape(400, 12, 3)
-        for m in range(12):
-            for start in range(5 + shift + 4 * m, 370, 50):
-                X[start:start + 25, m] = np.nan
-        trials.append(X.reshape(400, 36))
+    trials = [_every_marker_damaged(truth, shift) for shift in (0, 9, 17)]
     light = truth.copy()
     light[100:140, 0:3] = np.nan
     trials.append(light)
