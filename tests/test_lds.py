@@ -1,6 +1,7 @@
 """`lds` (methods/lds.py) the strong way: its smoother and likelihood against the dense Gaussian,
 EM never lowering the likelihood, recovery of a known LDS from data drawn from it, and the fill
 of a black-out from the dynamics."""
+import dataclasses
 import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
@@ -276,8 +277,9 @@ def test_the_sd_is_calibrated_on_cross_fitted_checks():
 def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
     """`refits` folds of the checks are refitted, each exactly as when all are (its own EM run),
     the other folds left without checks, and `refit_iter` sets the refits' iterations, never the
-    fill's; `lds` calibrates on two refits in a trial without black-outs and on all of them in one
-    whose black-outs get whole-frame checks, each of CALIBRATION_REFIT_ITER iterations (docs/results/lds-calibration)."""
+    fill's; `lds` calibrates on two refits in a trial without black-outs (one from LONG_TRIAL_FRAMES
+    frames) and on all of them in one whose black-outs get whole-frame checks, each of
+    CALIBRATION_REFIT_ITER iterations (docs/results/lds-calibration)."""
     truth = formats.read(fixture("hdm_mm_200.c3d")).values
     X = truth.copy()
     X[40:70, :9] = np.nan
@@ -302,8 +304,13 @@ def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
     rec = formats.read(fixture("hdm_mm_200.c3d"))
     for damaged in (X, black, one_black):
         pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=5), np.random.default_rng(0), pipeline.Processing())
+    # a trial of LONG_TRIAL_FRAMES frames: one fold's checks are enough
+    repeats = -(-lds.LONG_TRIAL_FRAMES // len(X))
+    long = dataclasses.replace(rec, values=np.tile(rec.values, (repeats, 1)))
+    pipeline.complete([long], [np.tile(X, (repeats, 1))], methods.get("lds")(max_iter=1), np.random.default_rng(0),
+                      pipeline.Processing())
     assert asked == [(lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER), (lds.FOLDS, lds.CALIBRATION_REFIT_ITER),
-                     (lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER)]
+                     (lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER), (1, lds.CALIBRATION_REFIT_ITER)]
 
 
 def test_the_sd_is_calibrated_on_the_damaged_coordinates():

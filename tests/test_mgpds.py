@@ -310,9 +310,13 @@ def test_spd_invert_against_dense(use_lapack):
     A = rng.normal(size=(5, 12, 15))
     prec = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(12)
     mats = np.triu(prec) + np.tril(rng.normal(size=prec.shape), -1)
+    into = mats.copy()
     logdet = spd.invert(mats, use_lapack=use_lapack)
     np.testing.assert_allclose(mats, np.linalg.inv(prec), rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(logdet, np.linalg.slogdet(prec)[1], rtol=1e-12)
+    out = np.full_like(into, np.nan)  # with out: the inverse there, the same numbers
+    np.testing.assert_array_equal(spd.invert(into, use_lapack=use_lapack, out=out), logdet)
+    np.testing.assert_array_equal(out, mats)
     bad = prec.copy()
     bad[3] -= 2 * np.linalg.eigvalsh(bad[3]).max() * np.eye(12)
     with pytest.raises(np.linalg.LinAlgError):

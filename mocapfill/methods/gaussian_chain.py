@@ -73,24 +73,33 @@ def _forward(diag, offdiag, rhs):
 
 def _forward_inverses(diag, offdiag, rhs):
     """_forward for the smoother: S_t^-1 (both triangles) without the Cholesky factors, g_t,
-    log|J| and S_t^-1 J_(t,t+1). Each S_t is inverted in place from its Cholesky factor
-    (spd.invert, dpotrf + dpotri: half the time of numpy's cholesky and LU inverse at K = 27;
-    it reads the upper triangle, so S_t need not be symmetrised first)."""
-    from .spd import invert
-    T = diag.shape[0]
+    log|J| and S_t^-1 J_(t,t+1). Each S_t, formed in one scratch array, is inverted from its
+    Cholesky factor into P[t] (spd.StepInverse: dposv against the identity, 8.4 us a matrix at
+    K = 18 where numpy's LU inverse took 11-16; it reads the upper triangle, so S_t need not be
+    symmetrised first)."""
+    from .spd import StepInverse
+    T, B, K = rhs.shape
     P = np.empty(diag.shape)   # S_t^-1, each step's blocks contiguous for LAPACK
+    P[:] = np.eye(K)           # ... the identity first: the right-hand sides of its solve
     PJ = np.empty((max(T - 1, 0),) + diag.shape[1:])
     g = np.empty(rhs.shape)
-    logdet = np.zeros(diag.shape[1])
+    S = np.empty(diag.shape[1:])  # S_t, overwritten by its factor
+    diagonals = np.empty(rhs.shape)  # the factors' diagonals, for log|J|
+    invert = StepInverse(S, P)
     for t in range(T):
         if t:
-            PJ[t - 1] = _right(P[t - 1], offdiag)
-            np.subtract(diag[t], _left(offdiag, PJ[t - 1]), out=P[t])
+            if offdiag.ndim == 3:
+                np.matmul(P[t - 1], offdiag, out=PJ[t - 1])
+            else:
+                PJ[t - 1] = _right(P[t - 1], offdiag)
+            np.subtract(diag[t], _left(offdiag, PJ[t - 1]), out=S)
             g[t] = rhs[t] - _mv(PJ[t - 1].transpose(0, 2, 1), g[t - 1])
         else:
-            P[0] = diag[0]
+            S[:] = diag[0]
             g[0] = rhs[0]
-        logdet += invert(P[t])
+        invert(t)
+        diagonals[t] = S.diagonal(0, 1, 2)
+    logdet = 2.0 * np.log(diagonals).sum(axis=(0, 2))
     return P, g, logdet, PJ
 
 
@@ -141,7 +150,7 @@ def smooth(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, full_cross: b
     return mean, cov, cross, logdet
 
 
-LAPACK_K = 10  # from here spd.invert (dpotrf + dpotri) beats numpy's cholesky + inv: 3.7 against 6.2 us at K = 12
+LAPACK_K = 10  # from here spd.invert beats numpy's cholesky + inv (dpotrf + dpotri: 3.7 against 6.2 us at K = 12)
 
 
 def sample(diag: np.ndarray, offdiag: np.ndarray, rhs: np.ndarray, rng: np.random.Generator) -> np.ndarray:

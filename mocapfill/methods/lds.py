@@ -82,8 +82,13 @@ class MaskGroups:
     @classmethod
     def of(cls, seen: np.ndarray) -> "MaskGroups":
         flat = seen.reshape(-1, seen.shape[-1])
-        patterns, inverse = np.unique(flat.T, axis=0, return_inverse=True)
-        inverse = inverse.reshape(-1)
+        # np.unique(flat.T, axis=0) by the coordinates' packed bits, in its (lexicographic) order:
+        # a 5000-frame trial's 123 coordinates took 0.16 s there, sorting 5000-long rows
+        keys = [column.tobytes() for column in np.packbits(flat.T, axis=1)]
+        group = {key: g for g, key in enumerate(sorted(set(keys)))}
+        inverse = np.array([group[key] for key in keys], dtype=np.intp)
+        first = {g: d for d, g in reversed(list(enumerate(inverse.tolist())))}  # a coordinate of each group
+        patterns = flat.T[[first[g] for g in range(len(group))]]
         onehot = np.zeros((len(patterns), flat.shape[1]))
         onehot[inverse, np.arange(flat.shape[1])] = 1.0
         return cls(np.ascontiguousarray(patterns.T, dtype=float), inverse, onehot)
@@ -722,6 +727,7 @@ FOLDS = 4        # each check hides a quarter of the observed entries, in gap-si
 BLACKOUT_SHARE = 0.25    # the black-out checks hide at most this share of the frames (blackout_blocks)
 BLACKOUT_QUANTILE = 0.95  # the quantile of their |z| that calibrates the sd in black-outs
 CALIBRATION_REFITS = 2    # folds refitted when the checks only calibrate the sd (LDS; all with black-outs)
+LONG_TRIAL_FRAMES = 1000  # ... one in a trial of at least this many frames, whose one fold has checks enough
 REFIT_ITER = 30  # EM iterations of each check's refit (the full fit's: max_iter)
 # ... when the checks only calibrate the sd (LDS): on development masks 20 gave every cell's +-2 sd
 # coverage within 1.1 points of 30 (docs/results/lds-calibration)
@@ -754,13 +760,16 @@ class LDS(Method):
     # calibrated on checks of whole frames (blackout_blocks); 7: the sd calibrated on two folds'
     # refits, not four, in a trial without black-outs (the fills are unchanged); 8: each refit
     # runs CALIBRATION_REFIT_ITER = 20 EM iterations, not 30, and black-outs too short for whole-frame
-    # checks no longer ask for four folds (the fills are unchanged)
-    version = 8
+    # checks no longer ask for four folds (the fills are unchanged); 9: 50 EM iterations, not 100 (on the
+    # development masks of docs/results/lds-iterations the fills were as good or better in 10 of 12
+    # cases, 11 % worse on HDM_bd with every marker damaged), and one fold's refit calibrates the sd
+    # outside black-outs in a trial of LONG_TRIAL_FRAMES or more, not two (docs/results/lds-calibration)
+    version = 9
     single_trial = True
     independent_sequences = True
     has_variance = True
 
-    def __init__(self, state_dim: int = 0, max_iter: int = 100, tol: float = 1e-6, frame: str = "body",
+    def __init__(self, state_dim: int = 0, max_iter: int = 50, tol: float = 1e-6, frame: str = "body",
                  chunk_frames: int = 240, calibrate: bool = True):
         if int(state_dim) != state_dim or state_dim < 0:
             raise ValueError("state_dim must be a whole number >= 0 (0: chosen from the trial's variance)")
@@ -802,11 +811,16 @@ class LDS(Method):
                 continue
             data = context.to_data(Y[n])
             # the checks only calibrate the sd: two folds' refits calibrate it as four did on
-            # development masks (within 0.7 points of +-2 sd coverage in every case); black-outs
-            # that get whole-frame checks (blackout_blocks: not a single black frame) keep four,
-            # those checks being few (85_02: 89.8 % within +-2 sd with two, 95.8 with four;
-            # docs/results/lds-calibration)
-            refits = FOLDS if (blackout_blocks(seen) >= 0).any() else CALIBRATION_REFITS
+            # development masks (within 0.7 points of +-2 sd coverage in every case), and one as
+            # two on the long trials (HDM_bd and HDM_mm: within 0.9 points; 85_02, 810 frames, up
+            # to 1.6; the 200-frame fixture of test_lds 99.5 % against 98-99.4). Black-outs that
+            # get whole-frame checks (blackout_blocks: not a single black frame) keep four, those
+            # checks being few (85_02: 81.3 % within +-2 sd with one, 89.9 with two, 95.8 with
+            # four; docs/results/lds-calibration)
+            if (blackout_blocks(seen) >= 0).any():
+                refits = FOLDS
+            else:
+                refits = 1 if len(data) >= LONG_TRIAL_FRAMES else CALIBRATION_REFITS
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
                              self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
                              meet_data=True, blackout_checks=True, refits=refits, refit_iter=CALIBRATION_REFIT_ITER)

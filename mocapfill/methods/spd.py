@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import ctypes
 import functools
-import itertools
 
 import numpy as np
 
@@ -125,34 +124,77 @@ def _lapack_factor_solve_invert(routines, mats, rhs, rows) -> np.ndarray:
     return logdet
 
 
-def invert(mats: np.ndarray, use_lapack: bool = True) -> np.ndarray:
-    """In place, every SPD matrix mats[x] (C-ordered [n, K, K], upper triangle read) becomes its
-    inverse, both triangles written. Returns log|A| per matrix. factor_solve_invert without
-    right-hand sides (dpotrf + dpotri): at K = 27 about 8 us a matrix where numpy's cholesky (for
-    the log-determinant) and LU inverse took 17. Raises np.linalg.LinAlgError for a matrix that
-    is not positive definite."""
+def invert(mats: np.ndarray, use_lapack: bool = True, out: np.ndarray | None = None) -> np.ndarray:
+    """Every SPD matrix mats[x] (C-ordered [n, K, K], upper triangle read) inverted, both
+    triangles written: in place, or with `out` (the same shape, C-ordered) into out, mats then
+    overwritten (by its Cholesky factor). Returns log|A| per matrix. dposv against the identity (dpotrf,
+    then two triangular solves with K right-hand sides): at K = 18 8.4 us a matrix, where dpotrf +
+    dpotri and the copy of the triangle dpotri leaves unwritten took 11.7, and numpy's LU inverse
+    11-16. Raises np.linalg.LinAlgError for a matrix that is not positive definite."""
     if mats.ndim != 3 or mats.shape[1] != mats.shape[2]:
         raise ValueError(f"invert: mats must be [n, K, K], not {mats.shape}")
     n, K = mats.shape[:2]
     routines = _routines() if use_lapack else None
     if not mats.flags.c_contiguous or mats.dtype != np.float64:
         raise ValueError("invert needs a C-contiguous float64 array")
+    if out is not None and (out.shape != mats.shape or not out.flags.c_contiguous or out.dtype != np.float64):
+        raise ValueError("invert: out must be a C-contiguous float64 array of the shape of mats")
     if routines is None:
         none = np.zeros(n, dtype=np.intp)
-        return _numpy_factor_solve_invert(mats, np.empty((0, K)), none, none)
-    # no right-hand sides: the checks of factor_solve_invert were most of a 1-matrix call (48 us)
-    logdet = _lapack_factor_solve_invert(routines, mats, _NO_RHS, itertools.repeat((0, 0), n))
-    lower = _lower_indices(K)
-    mats[:, lower[0], lower[1]] = mats[:, lower[1], lower[0]]  # LAPACK wrote the upper triangle only
+        logdet = _numpy_factor_solve_invert(mats, np.empty((0, K)), none, none)
+        if out is not None:
+            out[:] = mats
+        return logdet
+    solution = np.empty_like(mats) if out is None else out
+    solution[:] = _identity(K)
+    StepInverse(mats, solution[None])(0)
+    logdet = 2.0 * np.log(np.einsum("xii->xi", mats)).sum(axis=1)
+    if out is None:
+        mats[:] = solution
     return logdet
 
 
-_NO_RHS = np.zeros(1)  # a valid pointer for dposv with no right-hand sides (never read)
-
-
 @functools.cache
-def _lower_indices(K: int):
-    return np.tril_indices(K, -1)
+def _identity(K: int) -> np.ndarray:
+    return np.eye(K)
+
+
+class StepInverse:
+    """invert's loop for the steps of a chain (gaussian_chain._forward_inverses): each call
+    inverts the batch `scratch` [B, K, K] (upper triangles read, overwritten by their Cholesky
+    factors) into out[t] of `out` [T, B, K, K], which must hold the identity there beforehand
+    (dposv's right-hand sides). The LAPACK arguments and the arrays' addresses are made once: a
+    1-matrix invert call spent about 40 of its 50 us on them. Needs LAPACK (lapack_available)."""
+
+    def __init__(self, scratch: np.ndarray, out: np.ndarray):
+        B, K = scratch.shape[:2]
+        if scratch.shape != (B, K, K) or out.shape[1:] != scratch.shape:
+            raise ValueError(f"StepInverse: scratch [B, K, K] and out [T, B, K, K], not {scratch.shape} and {out.shape}")
+        for a in (scratch, out):
+            if not a.flags.c_contiguous or a.dtype != np.float64:
+                raise ValueError("StepInverse needs C-contiguous float64 arrays")
+        self._posv = _routines()["dposv"]
+        self._order, self._info = ctypes.c_int(K), ctypes.c_int(0)
+        self._k, self._i, self._uplo = ctypes.byref(self._order), ctypes.byref(self._info), ctypes.c_char_p(b"L")
+        step = K * K * 8
+        base, solved = scratch.ctypes.data, out.ctypes.data
+        self._matrices = [ctypes.c_void_p(base + x * step) for x in range(B)]
+        self._solved, self._step, self._per_t = solved, step, B * step
+        self._vector = ctypes.c_void_p()
+        self._scratch = scratch  # kept alive: the addresses are into it and out
+        self._out = out
+
+    def __call__(self, t: int) -> None:
+        posv, k, i, uplo, vector = self._posv, self._k, self._i, self._uplo, self._vector
+        first = self._solved + t * self._per_t
+        for x, matrix in enumerate(self._matrices):
+            vector.value = first + x * self._step
+            posv(uplo, k, k, matrix, k, vector, k, i)
+            if self._info.value != 0:
+                raise np.linalg.LinAlgError(f"matrix {x} of the batch is not positive definite")
+
+
+_NO_RHS = np.zeros(1)  # a valid pointer for dposv with no right-hand sides (never read)
 
 
 def _check_rows(name: str, rhs: np.ndarray, K: int, starts, counts, n: int) -> None:
