@@ -224,3 +224,24 @@ def test_repair_reports_what_pmm_left_unfilled(tmp_path):
     report = json.loads((tmp_path / "out" / "report.json").read_text())["files"][0]
     assert report["left_missing"] == np.isnan(damaged).sum() and len(report["unfilled"]) == 41
     assert "unfilled frames" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_principal_axes_of_data_with_zero_columns_are_those_of_the_whole():
+    """principal_axes decomposes only the columns that are not all zero (PMM's dropped markers):
+    the result is still a full eigendecomposition of the Gram matrix, in descending order, and its
+    leading axes are those of numpy's eigh of the whole (the same signs), so the fills are unchanged."""
+    from mocapfill.methods.practitioners import principal_axes
+    rng = np.random.default_rng(4)
+    X = rng.normal(size=(60, 45)) * rng.uniform(0.1, 3.0, size=45)
+    X[:, rng.random(45) < 0.6] = 0.0
+    V, sv = principal_axes(X)
+    G = X.T @ X / (len(X) - 1)
+    np.testing.assert_allclose(G @ V, V * sv ** 2, atol=1e-12)
+    np.testing.assert_allclose(V.T @ V, np.eye(45), atol=1e-12)
+    assert np.all(np.diff(sv) <= 1e-12)
+    evals, W = np.linalg.eigh(G)
+    W = W[:, ::-1]
+    W = W * np.where(W[np.abs(W).argmax(axis=0), np.arange(45)] < 0, -1.0, 1.0)
+    rank = int((X != 0).any(axis=0).sum())
+    np.testing.assert_allclose(sv[:rank], np.sqrt(evals[::-1][:rank]), rtol=1e-10)
+    np.testing.assert_allclose(V[:, :rank], W[:, :rank], atol=1e-10)

@@ -39,9 +39,20 @@ def leading_components(singular_values: np.ndarray, fraction: float) -> int:
 def principal_axes(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Right singular vectors and singular values of X [n, p] / sqrt(n - 1), via the p x p Gram
     matrix (n >> p for marker data)."""
-    n = max(X.shape[0] - 1, 1)
-    evals, V = np.linalg.eigh(X.T @ X / n)
-    order = np.argsort(evals)[::-1]
+    n, p = max(X.shape[0] - 1, 1), X.shape[1]
+    # the columns that are all zero (PMM's dropped markers: under heavy damage two thirds of a
+    # gait trial's 195) make zero rows and columns of the Gram matrix, whose eigenvectors are then
+    # the unit vectors there (eigenvalue 0) beside those of the rest: only the rest is decomposed
+    # (the 12 gait trials: 9 ms an eigh at p = 195 where about 60 columns are non-zero)
+    active = np.flatnonzero((X != 0).any(axis=0))
+    Xa = X[:, active]
+    evals_active, V_active = np.linalg.eigh(Xa.T @ Xa / n)
+    inactive = np.setdiff1d(np.arange(p), active)
+    evals = np.concatenate([evals_active, np.zeros(len(inactive))])
+    V = np.zeros((p, p))
+    V[active, :len(active)] = V_active
+    V[inactive, len(active) + np.arange(len(inactive))] = 1.0
+    order = np.argsort(evals, kind="stable")[::-1]
     V = V[:, order]
     # a fixed sign per axis (its largest entry positive): eigh's signs are arbitrary, and the
     # reconstruction below is not invariant to them (a 1e-13 change of the data flipped one and
