@@ -537,12 +537,19 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
         fit = TrialFit(values, variance, params, trace)
         if checks:
             fold, blackouts = check_folds(t.seen, blackout_checks)
+            hides = [fold == f for f in range(FOLDS)]
+            kept = np.stack([t.seen & ~hide for hide in hides], axis=1)  # [T, FOLDS, D]
+            Y = np.where(kept, t.Z[:, None], 0.0)
+            # the folds' E steps as sequences of one batch while their chains fit LOCKSTEP_ELEMENTS
+            # (a 230-frame gait trial's are mostly Python-level steps)
+            width = max(1, LOCKSTEP_ELEMENTS // (len(t.Z) * params.A.shape[0] ** 2))
             folds = []
-            for f in range(FOLDS):
-                hide = fold == f
-                kept = t.seen & ~hide
-                guess, guess_var = t.to_data(*predict(params, e_step(params, np.where(kept, t.Z, 0.0), kept)))
-                folds.append((hide, (meets_data(t.data, kept, guess) if meet_data else guess, guess_var)))
+            for a in range(0, FOLDS, width):
+                post = e_step_batch(params, Y[:, a:a + width], kept[:, a:a + width])
+                for b, f in enumerate(range(a, min(a + width, FOLDS))):
+                    one = Posterior(post.mean[:, b], post.cov[:, b], post.cross[:, b], post.loglik)
+                    guess, guess_var = t.to_data(*predict(params, one))
+                    folds.append((hides[f], (meets_data(t.data, kept[:, f], guess) if meet_data else guess, guess_var)))
             _calibrate(fit, t, folds, blackouts)
         fits.append(fit)
     return fits
