@@ -317,6 +317,9 @@ def test_spd_invert_against_dense(use_lapack):
     out = np.full_like(into, np.nan)  # with out: the inverse there, the same numbers
     np.testing.assert_array_equal(spd.invert(into, use_lapack=use_lapack, out=out), logdet)
     np.testing.assert_array_equal(out, mats)
+    if use_lapack:  # the chain's loop refuses a step outside its array
+        with pytest.raises(IndexError):
+            spd.StepInverse(into, out[None])(1)
     bad = prec.copy()
     bad[3] -= 2 * np.linalg.eigvalsh(bad[3]).max() * np.eye(12)
     with pytest.raises(np.linalg.LinAlgError):

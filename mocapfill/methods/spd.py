@@ -185,6 +185,8 @@ class StepInverse:
         self._out = out
 
     def __call__(self, t: int) -> None:
+        if not 0 <= t < len(self._out):  # LAPACK would write past the array
+            raise IndexError(f"StepInverse: step {t} of {len(self._out)}")
         posv, k, i, uplo, vector = self._posv, self._k, self._i, self._uplo, self._vector
         first = self._solved + t * self._per_t
         for x, matrix in enumerate(self._matrices):
