@@ -40,11 +40,11 @@ def _mv(M, x):
     return np.einsum("...ij,...j->...i", M, x)
 
 
-def _right(X, off):
-    """X off for X [B, K, K]."""
+def _right(X, off, out=None):
+    """X off for X [B, K, K] (into `out` when given)."""
     if off.ndim == 2:
-        return X * off[:, None, :]
-    return X @ off
+        return np.multiply(X, off[:, None, :], out=out)
+    return np.matmul(X, off, out=out)
 
 
 def _forward(diag, offdiag, rhs):
@@ -57,7 +57,7 @@ def _forward(diag, offdiag, rhs):
     g = np.empty_like(rhs)
     for t in range(T):
         if t:
-            PJ[t - 1] = _right(P[t - 1], offdiag)
+            _right(P[t - 1], offdiag, out=PJ[t - 1])
             S = diag[t] - _left(offdiag, PJ[t - 1])
             # J_(t-1,t)^T S_(t-1)^-1 g_(t-1) = (S_(t-1)^-1 J_(t-1,t))^T g_(t-1): one product a step
             g[t] = rhs[t] - _mv(PJ[t - 1].transpose(0, 2, 1), g[t - 1])
@@ -88,10 +88,7 @@ def _forward_inverses(diag, offdiag, rhs):
     invert = StepInverse(S, P)
     for t in range(T):
         if t:
-            if offdiag.ndim == 3:
-                np.matmul(P[t - 1], offdiag, out=PJ[t - 1])
-            else:
-                PJ[t - 1] = _right(P[t - 1], offdiag)
+            _right(P[t - 1], offdiag, out=PJ[t - 1])
             np.subtract(diag[t], _left(offdiag, PJ[t - 1]), out=S)
             g[t] = rhs[t] - _mv(PJ[t - 1].transpose(0, 2, 1), g[t - 1])
         else:

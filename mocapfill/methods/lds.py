@@ -87,8 +87,7 @@ class MaskGroups:
         keys = [column.tobytes() for column in np.packbits(flat.T, axis=1)]
         group = {key: g for g, key in enumerate(sorted(set(keys)))}
         inverse = np.array([group[key] for key in keys], dtype=np.intp)
-        first = {g: d for d, g in reversed(list(enumerate(inverse.tolist())))}  # a coordinate of each group
-        patterns = flat.T[[first[g] for g in range(len(group))]]
+        patterns = flat.T[np.unique(inverse, return_index=True)[1]]  # a coordinate of each group
         onehot = np.zeros((len(patterns), flat.shape[1]))
         onehot[inverse, np.arange(flat.shape[1])] = 1.0
         return cls(np.ascontiguousarray(patterns.T, dtype=float), inverse, onehot)
@@ -104,8 +103,9 @@ def e_step(p: LDSParams, Y: np.ndarray, seen: np.ndarray) -> Posterior:
     return _single(e_step_batch(p, Y[:, None], seen[:, None]))
 
 
-def _single(post: Posterior) -> Posterior:
-    return Posterior(post.mean[:, 0], post.cov[:, 0], post.cross[:, 0], post.loglik)
+def _single(post: Posterior, b: int = 0) -> Posterior:
+    """Sequence b of a batched posterior (the batch's log-likelihood kept)."""
+    return Posterior(post.mean[:, b], post.cov[:, b], post.cross[:, b], post.loglik)
 
 
 def e_step_batch(p: LDSParams, Y: np.ndarray, seen: np.ndarray, groups: MaskGroups | None = None) -> Posterior:
@@ -547,8 +547,7 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
             for a in range(0, FOLDS, width):
                 post = e_step_batch(params, Y[:, a:a + width], kept[:, a:a + width])
                 for b, f in enumerate(range(a, min(a + width, FOLDS))):
-                    one = Posterior(post.mean[:, b], post.cov[:, b], post.cross[:, b], post.loglik)
-                    guess, guess_var = t.to_data(*predict(params, one))
+                    guess, guess_var = t.to_data(*predict(params, _single(post, b)))
                     folds.append((hides[f], (meets_data(t.data, kept[:, f], guess) if meet_data else guess, guess_var)))
             _calibrate(fit, t, folds, blackouts)
         fits.append(fit)

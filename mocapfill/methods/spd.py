@@ -196,9 +196,6 @@ class StepInverse:
                 raise np.linalg.LinAlgError(f"matrix {x} of the batch is not positive definite")
 
 
-_NO_RHS = np.zeros(1)  # a valid pointer for dposv with no right-hand sides (never read)
-
-
 def _check_rows(name: str, rhs: np.ndarray, K: int, starts, counts, n: int) -> None:
     """Every shape the LAPACK loops would trust: without this a short array is written past its
     end by the ctypes path (the numpy path raises)."""
