@@ -105,9 +105,10 @@ def map_tasks(func, tasks: list[tuple], jobs: int = 1, progress=None, on_result=
     if scheduler:
         return _on_dask(func, tasks, shared, scheduler, results, finished)
     if jobs <= 1 or total <= 1:
-        for i, t in enumerate(tasks):
-            results[i] = _call(func, t, shared, alone=True)
-            finished(i, i + 1)
+        with _reused_pair():  # the tasks' side_by_side calls share two worker processes
+            for i, t in enumerate(tasks):
+                results[i] = _call(func, t, shared, alone=True)
+                finished(i, i + 1)
         return results
     context = multiprocessing.get_context("spawn")
     with _single_threaded_children(), concurrent.futures.ProcessPoolExecutor(
@@ -131,9 +132,44 @@ def side_by_side(func, tasks: list[tuple]) -> list:
     that raises raises here."""
     if len(tasks) < 2 or not task_has_cores():
         return [func(*t) for t in tasks]
-    context = multiprocessing.get_context("spawn")
-    with _single_threaded_children(), concurrent.futures.ProcessPoolExecutor(2, mp_context=context) as pool:
-        return list(pool.map(_apply, [func] * len(tasks), tasks))
+    with _single_threaded_children():  # the workers start when the tasks are submitted
+        if _pair["open"]:
+            return list(_reused_pool().map(_apply, [func] * len(tasks), tasks))
+        with _new_pair() as pool:
+            return list(pool.map(_apply, [func] * len(tasks), tasks))
+
+
+def _new_pair() -> concurrent.futures.ProcessPoolExecutor:
+    return concurrent.futures.ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn"))
+
+
+# Within map_tasks' in-process run, side_by_side reuses one pair of worker processes: starting
+# a pair (spawn, then numpy, scipy and mocapfill imported) took 0.5-3.6 s on this VM, and a
+# --cycles repair of a group asks for two to four. The workers keep no state between calls
+# but their memory's high-water mark; they end with the run.
+_pair = {"open": False, "pool": None}
+
+
+@contextlib.contextmanager
+def _reused_pair():
+    outer = _pair["open"]
+    _pair["open"] = True
+    try:
+        yield
+    finally:
+        _pair["open"] = outer
+        if not outer and _pair["pool"] is not None:
+            _pair["pool"].shutdown()
+            _pair["pool"] = None
+
+
+def _reused_pool() -> concurrent.futures.ProcessPoolExecutor:
+    pool = _pair["pool"]
+    if pool is None or getattr(pool, "_broken", False):  # a worker that died breaks the pool: a new pair
+        if pool is not None:
+            pool.shutdown(wait=False)
+        _pair["pool"] = pool = _new_pair()
+    return pool
 
 
 def _apply(func, args):

@@ -373,18 +373,25 @@ def _fill_local_across(recordings, value_sets, method, spans, movements=None) ->
     pretend-gap errors. Frames outside every cycle get the two usual predictors. Fitted in mm,
     like every method (pipeline.complete). One Filled per set of values (each the group's files:
     the data, and with --validate its copy with values held out), fitted each on its own."""
-    from .methods import Completion, repetitions
+    from .methods import Completion
     to_mm = pipeline.to_mm(recordings)
     mm = [[v * to_mm for v in values] for values in value_sets]
-    predicted = [repetitions.predictions(files, spans, rates=[r.rate for r in recordings]) for files in mm]
-    # under heavy damage, an LDS learned from all the files of a movement (each set's own), in two processes
-    dynamics = parallel.side_by_side(method.shared_dynamics, [(files, movements) for files in mm])
+    # each set's repetitions predicted and, under heavy damage, an LDS learned from all the files
+    # of a movement (a file alone keeps its own LDS: local.shared_dynamics), in two processes
+    rates = [r.rate for r in recordings]
+    predicted, dynamics = zip(*parallel.side_by_side(_across_and_dynamics, [
+        (method, files, spans, rates, movements) for files in mm]))
     # the files are filled one by one once the repetitions are predicted: in two processes when
     # this task has the machine (the 12 gait trials: 136 s one after another), each file's sets
-    # together (local.fill_trials)
-    tasks = [([files[k] for files in mm], [(p[0][k], p[1][k]) for p in predicted], [d[k] for d in dynamics])
-             for k in range(len(recordings))]
-    per_file = parallel.side_by_side(method.fill_trials, tasks)
+    # together (local.fill_trials), or a file alone its sets each in its own process
+    units = ([(k, list(range(len(mm)))) for k in range(len(recordings))] if len(recordings) > 1
+             else [(0, [s]) for s in range(len(mm))])
+    tasks = [([mm[s][k] for s in sets], [(predicted[s][0][k], predicted[s][1][k]) for s in sets],
+              [dynamics[s][k] for s in sets]) for k, sets in units]
+    per_file = [[None] * len(mm) for _ in recordings]
+    for (k, sets), fills in zip(units, parallel.side_by_side(method.fill_trials, tasks)):
+        for s, fill in zip(sets, fills):
+            per_file[k][s] = fill
     out = []
     for s, values in enumerate(value_sets):
         done = [fills[s] for fills in per_file]
@@ -396,6 +403,12 @@ def _fill_local_across(recordings, value_sets, method, spans, movements=None) ->
         sd = [np.where(np.isnan(v), d.sd / to_mm, 0.0) for v, d in zip(values, done)]
         out.append(pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None))
     return out
+
+
+def _across_and_dynamics(method, files, spans, rates, movements):
+    """_fill_local_across's work on the group's files as a whole, for one set of values."""
+    from .methods import repetitions
+    return repetitions.predictions(files, spans, rates=rates), method.shared_dynamics(files, movements)
 
 
 def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipeline.Filled:

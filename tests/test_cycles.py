@@ -348,7 +348,7 @@ def test_time_warp_aligns_a_known_warp():
     b = np.stack([np.sin(2 * np.pi * warped_t), np.cos(2 * np.pi * warped_t), np.sin(4 * np.pi * warped_t)], axis=1)
     Z = np.stack([a, b])
     seen = np.ones(Z.shape, bool)
-    onto_a, cost = _warp(Z, seen, Z, seen, np.array([0]), np.array([1]))
+    onto_a, cost = _warp(Z, seen, np.array([0]), np.array([1]))
     plain = np.sqrt(np.mean((b - a) ** 2))
     aligned = np.sqrt(np.mean((onto_a[0] - a) ** 2))
     assert aligned < 0.25 * plain and cost[0] < plain ** 2
@@ -527,3 +527,67 @@ def test_frames_outside_the_cycles_are_filled_per_file_at_their_own_length(tmp_p
 def dataclasses_replace(recording, values, path):
     import dataclasses
     return dataclasses.replace(recording, values=values, original=values.copy(), path=path)
+
+
+def _warp_by_loops(own, own_seen, Z, seen, n, m, band):
+    """One pair's time warp written as the textbook double loop: a frame pair's cost is the mean
+    squared difference over the coordinates both observe; cells outside the band or with nothing
+    in common cost 1e3 (largest real cost + 1); steps diagonal, then along t, then along u."""
+    T = Z.shape[1]
+    dist = np.full((T, T), np.nan)
+    for t in range(T):
+        for u in range(T):
+            both = own_seen[n, t] & seen[m, u]
+            if both.any() and abs(t - u) <= band:
+                dist[t, u] = np.mean((own[n, t, both] - Z[m, u, both]) ** 2)
+    return dist
+
+
+def _dtw_by_loops(dist, big):
+    T = dist.shape[0]
+    cost = np.where(np.isnan(dist), 1e3 * (big + 1.0), dist)
+    acc = np.full((T, T), np.inf)
+    for t in range(T):
+        for u in range(T):
+            before = [acc[t - 1, u - 1] if t and u else np.inf, acc[t - 1, u] if t else np.inf,
+                      acc[t, u - 1] if u else np.inf]
+            acc[t, u] = cost[t, u] + (min(before) if t or u else 0.0)
+    path, (t, u) = [(T - 1, T - 1)], (T - 1, T - 1)
+    while t or u:
+        options = [acc[t - 1, u - 1] if t and u else np.inf, acc[t - 1, u] if t else np.inf,
+                   acc[t, u - 1] if u else np.inf]
+        step = int(np.argmin(options))
+        t, u = (t - 1, u - 1) if step == 0 else (t - 1, u) if step == 1 else (t, u - 1)
+        path.append((t, u))
+    return path
+
+
+def test_time_warp_of_many_pairs_matches_the_textbook_double_loop():
+    from mocapfill.methods import repetitions
+    rng = np.random.default_rng(11)
+    N, T, C = 4, 23, 6
+    Z = np.cumsum(rng.normal(size=(N, T, C)), axis=1)
+    seen = rng.random((N, T, C)) > 0.3
+    seen[1, 5:9] = False  # frames of a cycle that observe nothing
+    Z0 = np.where(seen, Z, 0.0)
+    # two groups of pairs (folds), the second using only some frames of each cycle n as its own
+    pairs_n, pairs_m = np.array([0, 0, 1, 2, 3, 3, 1, 0, 2]), np.array([1, 2, 0, 3, 2, 1, 0, 1, 1])
+    groups = np.array([0, 0, 0, 0, 0, 0, 1, 1, 1])
+    own_frames = np.ones((len(pairs_n), T), bool)
+    own_frames[groups == 1] = np.arange(T) % 5 != 2
+    warped, cost = repetitions._warp(Z0, seen, pairs_n, pairs_m, own_frames, groups)
+    band = int(np.ceil(repetitions.BAND * T))
+    dists = [_warp_by_loops(Z0, seen & own[None, :, None], Z0, seen, n, m, band)
+             for n, m, own in zip(pairs_n, pairs_m, own_frames)]
+    for p, (n, m) in enumerate(zip(pairs_n, pairs_m)):
+        path = _dtw_by_loops(dists[p], max(np.nanmax(d) for d, g in zip(dists, groups) if g == groups[p]))
+        sums, counts = np.zeros((T, C)), np.zeros((T, C))
+        real = []
+        for t, u in path:
+            sums[t] += np.where(seen[m, u], Z0[m, u], 0.0)
+            counts[t] += seen[m, u]
+            if not np.isnan(dists[p][t, u]):
+                real.append(dists[p][t, u])
+        expect = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
+        np.testing.assert_allclose(warped[p], expect, rtol=1e-12, atol=1e-12)
+        assert cost[p] == pytest.approx(np.mean(real), rel=1e-12)

@@ -807,3 +807,20 @@ def test_a_bvh_gap_left_by_max_gap_keeps_its_nan_tokens_and_the_report_has_bins(
     assert bins["<10"]["missing"] == 4 and bins["<10"]["filled"] == 4 and bins["<10"]["mean_sd"] is None
     assert bins["10-49"]["missing"] == 30 and bins["10-49"]["filled"] == 0 and bins["10-49"]["gaps"] == 1
     assert "Gaps by length" in (tmp_path / "out" / "report.md").read_text()
+
+
+def test_side_by_side_calls_of_one_run_share_a_pair_of_workers(monkeypatch):
+    """Within map_tasks' in-process run, side_by_side starts its two worker processes once (a
+    --cycles repair asks for two to four pairs a group); they end with the run."""
+    from mocapfill import parallel
+    monkeypatch.setattr(parallel, "task_has_cores", lambda: True)
+
+    def task():
+        return [set(parallel.side_by_side(os.getpid, [()] * 4)) for _ in range(3)]
+    calls = parallel.map_tasks(task, [()])[0]
+    workers = set().union(*calls)
+    assert 1 <= len(workers) <= 2 and os.getpid() not in workers
+    assert parallel._pair["pool"] is None and not parallel._pair["open"]
+    # outside a run, each call has its own pair
+    assert os.getpid() not in parallel.side_by_side(os.getpid, [()] * 2)
+    assert parallel._pair["pool"] is None

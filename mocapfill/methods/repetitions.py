@@ -23,6 +23,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+import scipy.sparse
 
 from .. import bodyframe
 from ..sequences import Resampler
@@ -55,10 +56,8 @@ def predictions(values: list[np.ndarray], spans: list[list[tuple[int, int]]], le
     T = length or max(2, int(np.median([b - a for _, a, b in pieces])))
     Z = np.stack([Resampler(b - a, T).forward(values[r][a:b]) for r, a, b in pieces])  # [N, T, C]
     fold = (np.arange(T) * FOLDS // T) % 2 == 0
-    placed = _placed(Z)
-    full = _predict(placed, nearest, np.ones(T, bool))
-    fold_a = _predict(placed, nearest, ~fold)  # the fold-A frames predicted without them
-    fold_b = _predict(placed, nearest, fold)
+    # the whole cycles, and each fold predicted without its own frames, warped in one batch
+    full, fold_a, fold_b = _predict(_placed(Z), nearest, [np.ones(T, bool), ~fold, fold])
     checks = [o.copy() for o in out]
     for n, (r, a, b) in enumerate(pieces):
         resampler = Resampler(b - a, T)
@@ -107,11 +106,24 @@ def _placed(Z: np.ndarray):
     return np.where(seen, shifted, 0.0), seen, place
 
 
-def _predict(placed, nearest: int, own_frames: np.ndarray) -> np.ndarray:
-    """[N, T, C] prediction of every cycle from its `nearest` most similar others, each warped
-    onto the cycle's time; the cycle's own values are used (to choose, warp and offset) only at
-    `own_frames` [T]. `placed`: what _placed returns."""
+def _predict(placed, nearest: int, own_frames: list[np.ndarray]) -> list[np.ndarray]:
+    """Per entry of `own_frames` ([T] each: the frames of its own a cycle may use to choose,
+    warp and offset), the [N, T, C] prediction of every cycle from its `nearest` most similar
+    others, each warped onto the cycle's time. `placed`: what _placed returns."""
     filled0, seen, place = placed
+    chosen = [_neighbours(filled0, seen, nearest, own) for own in own_frames]
+    pairs_n = np.concatenate([n for n, _ in chosen])
+    pairs_m = np.concatenate([m for _, m in chosen])
+    which = np.repeat(np.arange(len(chosen)), [len(n) for n, _ in chosen])
+    own_rows = np.array(own_frames)[which] if len(which) else np.zeros((0, filled0.shape[1]), bool)
+    warped, cost = _warp(filled0, seen, pairs_n, pairs_m, own_rows, which)
+    return [_average(filled0, seen & own[None, :, None], place, pairs_n[which == k], warped[which == k],
+                     cost[which == k]) for k, own in enumerate(own_frames)]
+
+
+def _neighbours(filled0, seen, nearest: int, own_frames: np.ndarray):
+    """The pairs (n, m): cycle n's `nearest` most similar others m that repeat its movement,
+    the cycle's own values used only at `own_frames` [T]."""
     N, T, C = filled0.shape
     own_seen = seen & own_frames[None, :, None]
     own0 = np.where(own_seen, filled0, 0.0)
@@ -133,9 +145,14 @@ def _predict(placed, nearest: int, own_frames: np.ndarray) -> np.ndarray:
     centred = np.where(own_seen, filled0 - own0.sum(axis=1, keepdims=True) / count[:, None, :], 0.0)
     spread = 2 * (centred ** 2).sum(axis=(1, 2)) / np.maximum(own_seen.sum(axis=(1, 2)), 1)
     ok = np.isfinite(diff[pairs_n, pairs_m]) & (diff[pairs_n, pairs_m] <= SAME_MOVEMENT * spread[pairs_n])
-    pairs_n, pairs_m = pairs_n[ok], pairs_m[ok]
-    # each candidate warped onto the cycle's own time (repetitions differ in tempo within a cycle)
-    warped, cost = _warp(own0, own_seen, filled0, seen, pairs_n, pairs_m)
+    return pairs_n[ok], pairs_m[ok]
+
+
+def _average(filled0, own_seen, place, pairs_n, warped, cost) -> np.ndarray:
+    """[N, T, C]: each cycle's warped neighbours averaged, weighted by the inverse of their warped
+    distance, plus the cycle's own mean offset per coordinate and its place."""
+    N, T, C = filled0.shape
+    own0 = np.where(own_seen, filled0, 0.0)
     out = np.full(filled0.shape, np.nan)
     for n in range(N):
         mine = np.flatnonzero(pairs_n == n)
@@ -160,31 +177,75 @@ MIN_OFFSET_FRAMES = 5
 BAND = 0.2  # dynamic time warping may shift a frame by at most this fraction of the cycle
 
 
-def _warp(own0: np.ndarray, own_seen: np.ndarray, Z0: np.ndarray, seen: np.ndarray, pairs_n: np.ndarray,
-          pairs_m: np.ndarray):
+def _warp(Z0: np.ndarray, seen: np.ndarray, pairs_n: np.ndarray, pairs_m: np.ndarray,
+          own_frames: np.ndarray | None = None, groups: np.ndarray | None = None):
     """Dynamic time warping of cycle m onto cycle n for every pair (n, m), within a band: returns
     the warped m [P, T, C] (NaN where m does not observe) and each path's mean frame distance.
-    Frame distance: mean squared difference over the coordinates both frames observe. All pairs
-    advance together along the anti-diagonals, so the loops run over frames, not pairs."""
+    Frame distance: mean squared difference over the coordinates both frames observe, n's only
+    at its `own_frames[p]` ([P, T], default all); a cell with nothing in common costs 1e3 times
+    the largest real cost of its group of pairs (`groups` [P], default one): costly, not
+    forbidden. Each unordered pair's distances are computed once (folds of the same cycles
+    share them); all pairs advance together along the anti-diagonals, so the loops run over
+    frames, not pairs."""
     P = len(pairs_n)
     N, T, C = Z0.shape
     if P == 0:
         return np.zeros((0, T, C)), np.zeros(0)
-    s, so = seen.astype(float), own_seen.astype(float)
-    zz, oo = Z0 ** 2, own0 ** 2
-    dist = np.empty((P, T, T))
-    chunk = max(1, int(2e8 // max(1, T * T * 8 * 4)))
-    for lo in range(0, P, chunk):
-        n, m = pairs_n[lo:lo + chunk], pairs_m[lo:lo + chunk]
-        both = so[n] @ s[m].transpose(0, 2, 1)
-        sq = oo[n] @ s[m].transpose(0, 2, 1) + so[n] @ zz[m].transpose(0, 2, 1) - 2 * own0[n] @ Z0[m].transpose(0, 2, 1)
-        dist[lo:lo + chunk] = np.where(both > 0, np.maximum(sq, 0.0) / np.maximum(both, 1.0), np.inf)
+    own_frames = np.ones((P, T), bool) if own_frames is None else own_frames
+    groups = np.zeros(P, int) if groups is None else groups
+    lo, hi = np.minimum(pairs_n, pairs_m), np.maximum(pairs_n, pairs_m)
+    keys, index = np.unique(lo * N + hi, return_inverse=True)
+    flipped = pairs_n > pairs_m  # the pair's distances are its unordered pair's, transposed
+    dist = _frame_distances(Z0, seen, keys // N, keys % N)  # [U, T, T], inf where nothing in common
     band = max(1, int(np.ceil(BAND * T)))
     t, u = np.meshgrid(np.arange(T), np.arange(T), indexing="ij")
     dist[:, np.abs(t - u) > band] = np.inf
+    # each group's largest real cost, over the rows (frames of n) its pairs may use
+    real = np.where(np.isfinite(dist), dist, -np.inf)
+    by_row = np.where(flipped[:, None], real.max(axis=1)[index], real.max(axis=2)[index])  # [P, T]
+    pair_max = np.where(own_frames, by_row, -np.inf).max(axis=1)
+    costly = np.zeros(P)
+    for g in np.unique(groups):
+        big = pair_max[groups == g].max()
+        costly[groups == g] = 1e3 * ((big if np.isfinite(big) else 1.0) + 1.0)
+    warped, path_cost = np.empty((P, T, C)), np.empty(P)
+    chunk = max(1, int(WARP_BYTES // (T * T * 8)))
+    for start in range(0, P, chunk):
+        c = slice(start, start + chunk)
+        d = dist[index[c]]
+        d = np.where(flipped[c, None, None], d.transpose(0, 2, 1), d)
+        d = np.where(own_frames[c, :, None], d, np.inf)
+        warped[c], path_cost[c] = _dtw(d, costly[c], Z0, seen, pairs_m[c])
+    return warped, path_cost
+
+
+WARP_BYTES = 5e7  # of one [pairs, T, T] array of a batch of pairs
+
+
+def _frame_distances(Z0: np.ndarray, seen: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """[U, T, T]: for each pair (a, b), the mean squared difference between frame t of a and u of
+    b over the coordinates both observe; inf where they observe nothing in common."""
+    U, T = len(a), Z0.shape[1]
+    s, zz = seen.astype(float), Z0 ** 2
+    dist = np.empty((U, T, T))
+    chunk = max(1, int(WARP_BYTES // (T * T * 8)))
+    for lo in range(0, U, chunk):
+        n, m = a[lo:lo + chunk], b[lo:lo + chunk]
+        both = s[n] @ s[m].transpose(0, 2, 1)
+        sq = zz[n] @ s[m].transpose(0, 2, 1) + s[n] @ zz[m].transpose(0, 2, 1) - 2 * Z0[n] @ Z0[m].transpose(0, 2, 1)
+        dist[lo:lo + chunk] = np.where(both > 0, np.maximum(sq, 0.0) / np.maximum(both, 1.0), np.inf)
+    return dist
+
+
+def _dtw(dist: np.ndarray, costly: np.ndarray, Z0: np.ndarray, seen: np.ndarray, pairs_m: np.ndarray):
+    """The cheapest monotone path from (0, 0) to (T-1, T-1) through each pair's [T, T] frame
+    distances (inf cells cost `costly` of the pair), steps diagonal before along t before along
+    u; returns m's frames averaged along the path onto each t [P, T, C] and the path's mean
+    distance over its real cells."""
+    P, T, _ = dist.shape
+    C = Z0.shape[2]
     finite = np.isfinite(dist)
-    big = np.nanmax(np.where(finite, dist, np.nan)) if finite.any() else 1.0
-    dist = np.where(finite, dist, 1e3 * (big + 1.0))  # unreachable cells: very costly, not inf
+    dist = np.where(finite, dist, costly[:, None, None])
     acc = np.full((P, T, T), np.inf)
     acc[:, 0, 0] = dist[:, 0, 0]
     for k in range(1, 2 * T - 1):  # anti-diagonal t + u = k
@@ -197,30 +258,29 @@ def _warp(own0: np.ndarray, own_seen: np.ndarray, Z0: np.ndarray, seen: np.ndarr
         prev[:, oku] = np.minimum(prev[:, oku], acc[:, ts[oku], us[oku] - 1])
         prev[:, both] = np.minimum(prev[:, both], acc[:, ts[both] - 1, us[both] - 1])
         acc[:, ts, us] = dist[:, ts, us] + prev
-    # back along the cheapest path, every pair one step at a time
-    ti = np.full(P, T - 1)
-    ui = np.full(P, T - 1)
+    # back along the cheapest path, every pair one step at a time: the cells only, gathered after
     rows = np.arange(P)
-    sums = np.zeros((P, T, C))
-    counts = np.zeros((P, T, C))
-    path_cost = np.zeros(P)
-    steps = np.zeros(P)
-    going = np.ones(P, bool)  # pairs still on their way back to (0, 0)
+    ti, ui = np.full(P, T - 1), np.full(P, T - 1)
+    path_t, path_u, path_p = [ti], [ui], [rows]
+    going = (ti > 0) | (ui > 0)  # pairs still on their way back to (0, 0)
     while going.any():
-        g = rows[going]
-        obs = seen[pairs_m[g], ui[g]]
-        sums[g, ti[g]] += np.where(obs, Z0[pairs_m[g], ui[g]], 0.0)
-        counts[g, ti[g]] += obs
-        real = finite[g, ti[g], ui[g]]  # cells where both frames observe something
-        path_cost[g] += np.where(real, dist[g, ti[g], ui[g]], 0.0)
-        steps[g] += real
-        going &= (ti > 0) | (ui > 0)
-        diag = np.where((ti > 0) & (ui > 0), acc[rows, np.maximum(ti - 1, 0), np.maximum(ui - 1, 0)], np.inf)
-        up = np.where(ti > 0, acc[rows, np.maximum(ti - 1, 0), ui], np.inf)
-        left = np.where(ui > 0, acc[rows, ti, np.maximum(ui - 1, 0)], np.inf)
+        g, tg, ug = rows[going], ti[going], ui[going]
+        diag = np.where((tg > 0) & (ug > 0), acc[g, np.maximum(tg - 1, 0), np.maximum(ug - 1, 0)], np.inf)
+        up = np.where(tg > 0, acc[g, np.maximum(tg - 1, 0), ug], np.inf)
+        left = np.where(ug > 0, acc[g, tg, np.maximum(ug - 1, 0)], np.inf)
         choice = np.argmin(np.stack([diag, up, left]), axis=0)
-        ti = ti - (going & (choice != 2))
-        ui = ui - (going & (choice != 1))
+        ti, ui = tg - (choice != 2), ug - (choice != 1)
+        path_t.append(ti), path_u.append(ui), path_p.append(g)
+        going = (ti > 0) | (ui > 0)
+        rows = g
+    p, t, u = np.concatenate(path_p), np.concatenate(path_t), np.concatenate(path_u)
+    # m's frame u added onto frame t of the pair, for every cell of every path: a sparse product
+    onto = scipy.sparse.csr_matrix((np.ones(len(p)), (p * T + t, pairs_m[p] * T + u)), shape=(P * T, Z0.shape[0] * T))
+    sums = (onto @ np.where(seen, Z0, 0.0).reshape(-1, C)).reshape(P, T, C)
+    counts = (onto @ seen.reshape(-1, C).astype(float)).reshape(P, T, C)
+    real = finite[p, t, u]
+    path_cost = np.bincount(p, weights=np.where(real, dist[p, t, u], 0.0), minlength=P)
+    steps = np.bincount(p, weights=real, minlength=P)
     warped = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
     return warped, path_cost / np.maximum(steps, 1)
 
