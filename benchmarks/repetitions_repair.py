@@ -13,7 +13,8 @@ Sets:
 Repairs (`--repairs`, default `local,cycles`): `local` is the plain `mocapfill repair`, `cycles` adds
 `--cycles SPEC`, `classes` gives `--cycles table:CUTS.csv` instead, a cut table of each file whole
 with its class (the set's labels: classes.csv for the clips), so the files of a movement share
-their dynamics model. The ratio column is to `local` when it ran.
+their dynamics model; `interp` is `--method interp`, the floor of the seconds measured in the same
+run. The ratio column is to `local` when it ran.
 Damage: `mask --ratio R --units-frac F --segment-seconds 2` (F = 1: every marker damaged).
 Prints per damage the RMSE over the removed coordinates (mean and std over the seeds) overall
 and per class, and the wall time; with --out writes summary.md there.
@@ -80,7 +81,9 @@ def main():
     header = "| F | repair | RMSE | ratio to local | " + " | ".join(n[:12] for n in names) + " | seconds |"
     lines += [header, "|" + "---|" * (5 + len(names))]
     print("\n".join(lines), flush=True)
-    keys = {"local": "local", "cycles": "local --cycles", "classes": "local --cycles table"}
+    # interp: the floor of the seconds in the same run (reading, validating and writing the files
+    # around the cheapest fill), for this VM whose speed varies up to fourfold
+    keys = {"local": "local", "cycles": "local --cycles", "classes": "local --cycles table", "interp": "interp"}
     # the cut table of `classes`: each file whole, with its label (the masked copies keep the names)
     cut_table = "path,start,stop,class\n" + "".join(
         f"{Path(f).name},0,{formats.read(f).frames},{c}\n" for f, c in zip(files, classes))
@@ -97,6 +100,7 @@ def main():
                 table = tmp / "cuts.csv"
                 table.write_text(cut_table)
                 runs = {"local": RepairOptions(seed=seed, plots=False, jobs=2),
+                        "interp": RepairOptions(method="interp", seed=seed, plots=False, jobs=2),
                         "local --cycles": RepairOptions(seed=seed, plots=False, cycles=spec),
                         "local --cycles table": RepairOptions(seed=seed, plots=False, cycles=f"table:{table}")}
                 for key in scores:
