@@ -196,13 +196,11 @@ def _warp(Z0: np.ndarray, seen: np.ndarray, pairs_n: np.ndarray, pairs_m: np.nda
     lo, hi = np.minimum(pairs_n, pairs_m), np.maximum(pairs_n, pairs_m)
     keys, index = np.unique(lo * N + hi, return_inverse=True)
     flipped = pairs_n > pairs_m  # the pair's distances are its unordered pair's, transposed
-    dist = _frame_distances(Z0, seen, keys // N, keys % N)  # [U, T, T], inf where nothing in common
-    band = max(1, int(np.ceil(BAND * T)))
-    t, u = np.meshgrid(np.arange(T), np.arange(T), indexing="ij")
-    dist[:, np.abs(t - u) > band] = np.inf
+    # [U, T, T], inf outside the band and where nothing is in common; the largest real cost of
+    # each row and of each column
+    dist, row_max, column_max = _frame_distances(Z0, seen, keys // N, keys % N, max(1, int(np.ceil(BAND * T))))
     # each group's largest real cost, over the rows (frames of n) its pairs may use
-    real = np.where(np.isfinite(dist), dist, -np.inf)
-    by_row = np.where(flipped[:, None], real.max(axis=1)[index], real.max(axis=2)[index])  # [P, T]
+    by_row = np.where(flipped[:, None], column_max[index], row_max[index])  # [P, T]
     pair_max = np.where(own_frames, by_row, -np.inf).max(axis=1)
     costly = np.zeros(P)
     for g in np.unique(groups):
@@ -222,19 +220,27 @@ def _warp(Z0: np.ndarray, seen: np.ndarray, pairs_n: np.ndarray, pairs_m: np.nda
 WARP_BYTES = 5e7  # of one [pairs, T, T] array of a batch of pairs
 
 
-def _frame_distances(Z0: np.ndarray, seen: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _frame_distances(Z0: np.ndarray, seen: np.ndarray, a: np.ndarray, b: np.ndarray, band: int):
     """[U, T, T]: for each pair (a, b), the mean squared difference between frame t of a and u of
-    b over the coordinates both observe; inf where they observe nothing in common."""
+    b over the coordinates both observe; inf where they observe nothing in common or t and u
+    are more than `band` apart. And the largest finite value of each row and of each column
+    [U, T] (-inf where none)."""
     U, T = len(a), Z0.shape[1]
     s, zz = seen.astype(float), Z0 ** 2
-    dist = np.empty((U, T, T))
+    t, u = np.meshgrid(np.arange(T), np.arange(T), indexing="ij")
+    inside = np.abs(t - u) <= band
+    dist, row_max, column_max = np.empty((U, T, T)), np.empty((U, T)), np.empty((U, T))
     chunk = max(1, int(WARP_BYTES // (T * T * 8)))
     for lo in range(0, U, chunk):
-        n, m = a[lo:lo + chunk], b[lo:lo + chunk]
+        c = slice(lo, lo + chunk)
+        n, m = a[c], b[c]
         both = s[n] @ s[m].transpose(0, 2, 1)
         sq = zz[n] @ s[m].transpose(0, 2, 1) + s[n] @ zz[m].transpose(0, 2, 1) - 2 * Z0[n] @ Z0[m].transpose(0, 2, 1)
-        dist[lo:lo + chunk] = np.where(both > 0, np.maximum(sq, 0.0) / np.maximum(both, 1.0), np.inf)
-    return dist
+        real = (both > 0) & inside
+        dist[c] = np.where(real, np.maximum(sq, 0.0) / np.maximum(both, 1.0), np.inf)
+        finite = np.where(real, dist[c], -np.inf)
+        row_max[c], column_max[c] = finite.max(axis=2), finite.max(axis=1)
+    return dist, row_max, column_max
 
 
 def _dtw(dist: np.ndarray, costly: np.ndarray, Z0: np.ndarray, seen: np.ndarray, pairs_m: np.ndarray):
