@@ -24,11 +24,12 @@ demo: $(VENV)/.installed
 	$(BIN)/mocapfill repair $(EXAMPLES) -o examples/out --per-file --rate 100
 	@echo "repaired files and report.md are in examples/out/"
 
-# the suite in TEST_WORKERS processes (pytest-xdist): on 2 idle cores 13.6 min, against 25.7 in one
+# the suite in TEST_WORKERS processes (pytest-xdist): on 2 idle cores 13.6 min, against 25.7 in one;
+# the 15 slowest tests are listed at the end (the suite must stay under 15 min in CI)
 TEST_WORKERS ?= 2
 
 test: $(VENV)/.installed-test
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --durations=15
 
 lint: $(VENV)/.installed-test
 	$(BIN)/ruff check mocapfill tests benchmarks
