@@ -144,9 +144,10 @@ def _new_pair() -> concurrent.futures.ProcessPoolExecutor:
 
 
 # Within map_tasks' in-process run, side_by_side reuses one pair of worker processes: starting
-# a pair (spawn, then numpy, scipy and mocapfill imported) took 0.5-3.6 s on this VM, and a
-# --cycles repair of a group asks for two to four. The workers keep no state between calls
-# but their memory's high-water mark; they end with the run.
+# a pair took 0.4 s on this VM for a trivial task and 3.6 s for a group's shared LDS call that
+# had nothing to fit (spawn, imports, the data sent), and a --cycles repair makes two calls a
+# group. The workers keep no state between calls but their memory's high-water mark; they end
+# with the run.
 _pair = {"open": False, "pool": None}
 
 

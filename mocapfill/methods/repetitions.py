@@ -115,8 +115,7 @@ def _predict(placed, nearest: int, own_frames: list[np.ndarray]) -> list[np.ndar
     pairs_n = np.concatenate([n for n, _ in chosen])
     pairs_m = np.concatenate([m for _, m in chosen])
     which = np.repeat(np.arange(len(chosen)), [len(n) for n, _ in chosen])
-    own_rows = np.array(own_frames)[which] if len(which) else np.zeros((0, filled0.shape[1]), bool)
-    warped, cost = _warp(filled0, seen, pairs_n, pairs_m, own_rows, which)
+    warped, cost = _warp(filled0, seen, pairs_n, pairs_m, np.array(own_frames)[which], which)
     return [_average(filled0, seen & own[None, :, None], place, pairs_n[which == k], warped[which == k],
                      cost[which == k]) for k, own in enumerate(own_frames)]
 
