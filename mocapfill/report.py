@@ -3,14 +3,16 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
-from scipy import stats
 
 from . import methods
 from .outputs import write_json, write_png, write_text
 from .recording import Recording, runs_of_true
+
+if TYPE_CHECKING:  # pandas and scipy.stats take 1-3 s to import: a repair needs neither
+    import pandas as pd
 
 ALPHA = 0.05
 KNN = 3  # the k of the downstream k-NN check (Appendix A.2.1)
@@ -54,6 +56,7 @@ def summarise(table: pd.DataFrame, method_order: list[str], ratios: list[float])
             elif np.std(diff) <= 1e-12 * np.abs(diff).max():  # the same shift every time: t is infinite
                 p = 0.0
             else:
+                from scipy import stats
                 p = float(stats.ttest_rel(b, o).pvalue)
             pvalues[m] = p
             significant &= p < ALPHA

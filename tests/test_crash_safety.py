@@ -40,14 +40,14 @@ def kill_when(proc, condition, extra_delay, timeout=120):
     proc.wait()
 
 
-def many_inputs(tmp_path, count=12):
+def many_inputs(tmp_path, count=12, damaged_markers=6):
     folder = tmp_path / "archive"
     folder.mkdir()
     rec = formats.read(fixture("cmu_85_02_200.c3d"))
     rng = np.random.default_rng(0)
     for k in range(count):
         damaged = rec.values.copy()
-        for m in rng.choice(41, size=6, replace=False):
+        for m in rng.choice(41, size=damaged_markers, replace=False):
             a = int(rng.integers(0, 150))
             damaged[a:a + 40, 3 * m:3 * m + 3] = np.nan
         formats.write(rec.with_values(damaged), folder / f"trial{k:02d}.c3d")
@@ -64,7 +64,7 @@ def test_kill_a_200_file_repair_halfway_then_skip_existing_gives_identical_files
     one of those is deleted too, the rerun with --skip-existing leaves every output (files and
     uncertainty; plots and validation are off for time, and tested in test_cli and
     test_reliability) identical to an uninterrupted run."""
-    inputs = many_inputs(tmp_path, 200)
+    inputs = many_inputs(tmp_path, 200, damaged_markers=2)  # two gaps a file: 0.11 s a file against 0.18 with six
     args = ["repair", *inputs, "--jobs", "2", "--no-plots", "--no-validate"]  # validation: other tests
     ref = run_cli(*args, "-o", tmp_path / "ref")
     assert ref.returncode == 0, ref.stderr

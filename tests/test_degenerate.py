@@ -125,7 +125,9 @@ def test_fewer_sequences_than_factors(name):
     params = methods.get(name).params()
     extra = {}
     if "n_factors" in params:  # a short run: this is about sizes, not convergence
-        extra = {"n_factors": "64", **({"n_samples": "3", "n_average": "2"} if "n_samples" in params else {"max_iter": "2"})}
+        # AR1's smoother costs K^3 per chain (29 s at K = 64 for two iterations): 16 is still 8 x N
+        extra = {"n_factors": "16" if name == "ar1" else "64",
+                 **({"n_samples": "3", "n_average": "2"} if "n_samples" in params else {"max_iter": "2"})}
     assert check(name, recs, damaged(recs), **extra) in ("filled", "unfilled")
 
 

@@ -39,7 +39,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-import scipy.stats
+from scipy.special import ndtri  # the normal quantile, without scipy.stats' 1-2 s import
 
 from .. import bodyframe, progress
 from ..recording import gap_bridge, runs_of_true
@@ -709,7 +709,7 @@ def _scale(z_scores: list[np.ndarray], quantile: float) -> float:
     """The factor (at least 1) that brings the |z| quantile of the checks to a normal's."""
     z = np.abs(np.concatenate(z_scores))
     z = z[np.isfinite(z)]
-    return max(1.0, float(np.quantile(z, quantile)) / scipy.stats.norm.ppf(0.5 + quantile / 2)) if z.size else 1.0
+    return max(1.0, float(np.quantile(z, quantile)) / ndtri(0.5 + quantile / 2)) if z.size else 1.0
 
 
 def blackout_blocks(seen: np.ndarray) -> np.ndarray:
