@@ -1,7 +1,7 @@
 """How the VB factor models' fills change with their iteration count, on the HDM05 cut clips.
 
     python benchmarks/iterations_cuts.py [--ratio 0.6] [--seed 11] [--iterations 200]
-                                         [--methods mgpds,multigp] [--out DIR]
+                                         [--methods mgpds,multigp] [--init pca|random] [--out DIR]
 
 The 160 clips of the thesis's experiment (benchmarks/repetitions_repair.py: cut_clips), each
 resampled to T = 70, damaged by Algorithm 1 at `--ratio` with the mask the benchmark's cell of
@@ -40,7 +40,7 @@ def problem(ratio, seed):
     return recordings, removed, damaged, processing, cell
 
 
-def curve(name, ratio, seed, iterations):
+def curve(name, ratio, seed, iterations, init="pca"):
     from threadpoolctl import threadpool_limits
 
     from mocapfill import methods, pipeline
@@ -55,7 +55,7 @@ def curve(name, ratio, seed, iterations):
             return float(np.sqrt(np.mean(err ** 2)) / seqs.scale)
 
         rows, count = [], [0]
-        model = methods.get(name)(max_iter=iterations, stop="bound")
+        model = methods.get(name)(max_iter=iterations, stop="bound", init=init)
 
         def monitor(step, s):
             if step == "_update_precisions":
@@ -67,7 +67,8 @@ def curve(name, ratio, seed, iterations):
         model._fit(seqs.Y, np.random.default_rng([cell, 1]), methods.FitContext(), monitor=monitor)
         seconds_bound = time.perf_counter() - started
         started = time.perf_counter()
-        filled = pipeline.complete(recordings, damaged, methods.get(name)(), np.random.default_rng([cell, 1]), processing)
+        filled = pipeline.complete(recordings, damaged, methods.get(name)(init=init), np.random.default_rng([cell, 1]),
+                                   processing)
         seconds_heldout = time.perf_counter() - started
         err = np.concatenate([(f - r.values)[m] for f, r, m in zip(filled.values, recordings, removed)])
         chosen = (filled.completion.info["iterations"], float(np.sqrt(np.mean(err ** 2)) / filled.sequences.scale))
@@ -80,6 +81,7 @@ def main():
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--iterations", type=int, default=200)
     ap.add_argument("--methods", default="mgpds,multigp")
+    ap.add_argument("--init", choices=("pca", "random"), default="pca", help="the models' start (their `init`)")
     ap.add_argument("--out", type=Path)
     args = ap.parse_args()
     if args.seed == 0:
@@ -87,14 +89,15 @@ def main():
     names = args.methods.split(",")
     with ProcessPoolExecutor(2) as pool:
         results = list(pool.map(curve, names, [args.ratio] * len(names), [args.seed] * len(names),
-                                [args.iterations] * len(names)))
+                                [args.iterations] * len(names), [args.init] * len(names)))
     import mocapfill
     from mocapfill import methods
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                             cwd=Path(__file__).parent).stdout.strip()
     lines = [f"# Fills against iterations: the 160 HDM05 cut clips at {args.ratio:.0%} (development mask)", "",
              "```", f"python benchmarks/iterations_cuts.py --ratio {args.ratio} --seed {args.seed} "
-             f"--iterations {args.iterations} --methods {args.methods}" + (f" --out {args.out}" if args.out else ""), "```", "",
+             f"--iterations {args.iterations} --methods {args.methods}" + (f" --init {args.init}" if args.init != "pca" else "")
+             + (f" --out {args.out}" if args.out else ""), "```", "",
              f"- mocapfill {mocapfill.__version__}, commit {commit}",
              "- method versions: " + ", ".join(f"{n} {methods.get(n).version}" for n in names),
              f"- mask: the benchmark cell of seed {args.seed}, ratio {args.ratio}, repetition 0 (Algorithm 1, lambda 2)", "",

@@ -111,13 +111,14 @@ def test_whitened_inducing_posterior_is_eqs_6_29_to_6_35(name):
     assert model._bound_factors(s) == pytest.approx(rest - kl_u, rel=1e-10, abs=1e-6)
 
 
+@pytest.mark.parametrize("init", ["pca", "random"])
 @pytest.mark.parametrize("name", ["mgpds", "multigp"])
-def test_bound_never_decreases(name):
+def test_bound_never_decreases(name, init):
     """After every closed-form update and every hyper-parameter round the variational bound is
-    at least what it was (to round-off)."""
+    at least what it was (to round-off), from either start."""
     clean, Y, rng = model_data(1)
     Y[rng.random(Y.shape) < 0.5] = np.nan
-    model = methods.get(name)(n_factors=5, max_iter=15, n_freq=3)
+    model = methods.get(name)(n_factors=5, max_iter=15, n_freq=3, init=init)
     values = []
 
     def monitor(step, state):
@@ -174,14 +175,16 @@ def test_bound_never_decreases_on_real_data():
     assert np.diff(values).min() > -1e-8 * np.abs(values).max()
 
 
+@pytest.mark.parametrize("init", ["pca", "random"])
 @pytest.mark.parametrize("name", ["mgpds", "multigp"])
-def test_recovery_of_data_from_the_model(name):
-    """Half the entries missing: the fill is close to the noise level and far below svt."""
+def test_recovery_of_data_from_the_model(name, init):
+    """Half the entries missing: the fill is close to the noise level and far below svt, from
+    either start."""
     clean, Y, rng = model_data(2)
     damaged = Y.copy()
     hidden = rng.random(Y.shape) < 0.5
     damaged[hidden] = np.nan
-    c = methods.get(name)(n_factors=6, max_iter=60).fit(damaged, np.random.default_rng(0))
+    c = methods.get(name)(n_factors=6, max_iter=60, init=init).fit(damaged, np.random.default_rng(0))
     err = np.sqrt(np.mean((c.mean - clean)[hidden] ** 2))
     svt = methods.get("svt")().fit(damaged, np.random.default_rng(0)).mean
     err_svt = np.sqrt(np.mean((svt - clean)[hidden] ** 2))
@@ -196,6 +199,11 @@ def test_equal_seeds_equal_fits_and_errors():
     a = methods.get("mgpds")(n_factors=4, max_iter=6).fit(Y, np.random.default_rng(5))
     b = methods.get("mgpds")(n_factors=4, max_iter=6).fit(Y, np.random.default_rng(5))
     np.testing.assert_array_equal(a.mean, b.mean)
+    # a random start is the seed's too, and another start than the singular vectors
+    r1, r2 = (methods.get("mgpds")(n_factors=4, max_iter=6, init="random").fit(Y, np.random.default_rng(5))
+              for _ in range(2))
+    np.testing.assert_array_equal(r1.mean, r2.mean)
+    assert not np.allclose(r1.mean, a.mean)
     with pytest.raises(MethodError, match="too short"):
         methods.get("mgpds")().fit(np.zeros((2, 2, 3)), np.random.default_rng(0))
     with pytest.raises(MethodError, match="n_inducing"):

@@ -55,6 +55,10 @@ LOG_BOX = 12.0  # hyper-parameters stay within e^-12..e^12 (the normalised data 
 # 60 %: the best fills after about 25 iterations, at 300 8 % worse for mgpds, 29 % for multigp).
 HELDOUT_FRACTION, HELDOUT_PATIENCE = 0.1, 25
 STOPS = ("heldout", "bound")
+# init: the starting loadings and factors. "pca": the leading singular vectors of the zero-filled
+# data; "random": random directions of the data's scale (docs/results/init-cuts: on a development
+# mask of the cut clips both models' best fills 4 % lower, their order unchanged)
+INITS = ("pca", "random")
 
 
 def _unit_dims(Y, context) -> int:
@@ -379,8 +383,11 @@ class GPFactorModel(Method):
 
     def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", latent_dim: int = 1, max_iter: int = 300,
                  tol: float = 1e-5, n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
-                 stop: str = "heldout"):
+                 stop: str = "heldout", init: str = "pca"):
         self.n_factors = positive("n_factors", n_factors, integer=True)
+        if init not in INITS:
+            raise ValueError(f"init must be one of {', '.join(INITS)}")
+        self.init = init
         self.n_inducing = _inducing_setting(n_inducing)
         self.latent_dim = positive("latent_dim", latent_dim, integer=True)
         self.max_iter = positive("max_iter", max_iter, integer=True)
@@ -421,8 +428,16 @@ class GPFactorModel(Method):
             s.O_patterns = np.take(s.O, first, axis=1)  # one column per distinct pattern
         if s.nobs == 0:
             raise MethodError(f"{self.name}: nothing is observed")
-        # PCA start on the zero-filled matrix (0 = the normalised mean)
-        U, sv, Vt = np.linalg.svd(s.Y, full_matrices=False)
+        if getattr(self, "init", "pca") == "random":
+            # the thesis's "random initialisations" (6.3.1.2): orthogonal-ish random directions whose
+            # product has the observed values' mean square, in place of the singular vectors
+            r = min(K, N, T * D)
+            U = rng.normal(size=(N, r)) / np.sqrt(N)
+            Vt = rng.normal(size=(r, T * D)) / np.sqrt(T * D)
+            sv = np.full(r, np.sqrt(s.yy / r))
+        else:
+            # PCA start on the zero-filled matrix (0 = the normalised mean)
+            U, sv, Vt = np.linalg.svd(s.Y, full_matrices=False)
         r = min(K, len(sv))
         s.mw = np.zeros((N, K))
         s.mf = np.zeros((T * D, K))
