@@ -24,7 +24,7 @@ demo: $(VENV)/.installed
 	$(BIN)/mocapfill repair $(EXAMPLES) -o examples/out --per-file --rate 100
 	@echo "repaired files and report.md are in examples/out/"
 
-# the suite in TEST_WORKERS processes (pytest-xdist): on 2 idle cores 13.6 min, against 25.7 in one;
+# the suite in TEST_WORKERS processes (pytest-xdist): on 2 cores here 9.2 min (16 in a slow state of the VM);
 # the 15 slowest tests are listed at the end (the suite must stay under 15 min in CI)
 TEST_WORKERS ?= 2
 
