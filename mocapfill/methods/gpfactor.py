@@ -380,6 +380,7 @@ class GPFactorModel(Method):
     prior_class = GPDSPrior
     version = 2  # 2: stop="heldout" (vbmc and ar1 inherit this number)
     has_variance = True
+    init = "pca"  # the subclasses with their own __init__ (vbmc, ar1, ssgp, ibpgp) keep this start
 
     def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", latent_dim: int = 1, max_iter: int = 300,
                  tol: float = 1e-5, n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
@@ -428,7 +429,7 @@ class GPFactorModel(Method):
             s.O_patterns = np.take(s.O, first, axis=1)  # one column per distinct pattern
         if s.nobs == 0:
             raise MethodError(f"{self.name}: nothing is observed")
-        if getattr(self, "init", "pca") == "random":
+        if self.init == "random":
             # the thesis's "random initialisations" (6.3.1.2): orthogonal-ish random directions whose
             # product has the observed values' mean square, in place of the singular vectors
             r = min(K, N, T * D)
