@@ -74,26 +74,62 @@ def test_smoother_and_likelihood_equal_the_dense_gaussian_conditional():
     np.testing.assert_allclose(y_var.ravel()[~o], var[~o], atol=1e-9)
 
 
-def test_em_never_lowers_the_likelihood_and_recovers_a_known_lds():
+@pytest.mark.parametrize("ridge", [0.0, lds.RIDGE])
+def test_em_never_lowers_the_likelihood_and_recovers_a_known_lds(ridge):
+    """Plain maximum likelihood (ridge 0) and the default, with the prior on the rows of C: EM's
+    objective (the log-likelihood, plus the log prior with one) never decreases, and A's spectrum
+    and the fills are recovered. The noise r is recovered by plain EM; the prior, which shrinks
+    C, leaves part of the signal to r (median 1.27 x the truth here), so it is not checked there."""
     rng = np.random.default_rng(1)
     truth, Y = known_lds(rng, T=600)
     seen = rng.random(Y.shape) > 0.2
     seen[200:230] = False
-    params, post, trace = lds.fit_lds(np.where(seen, Y, 0.0), seen, state_dim=4, max_iter=200, tol=1e-10)
+    params, post, trace = lds.fit_lds(np.where(seen, Y, 0.0), seen, state_dim=4, max_iter=200, tol=1e-10,
+                                      ridge=ridge)
+    assert (params.prior > 0) == (ridge > 0)
     steps = np.diff(trace)
     assert (steps >= -1e-7 * np.abs(np.array(trace[1:]))).all() and trace[-1] > trace[0]
     # the state is known up to a change of basis: A's spectrum is what can be recovered
     found = np.sort_complex(np.linalg.eigvals(params.A))
     expected = np.sort_complex(np.linalg.eigvals(truth.A))
     assert np.abs(found - expected).max() < 0.02, (found, expected)
-    ratio = params.r / truth.r  # the noise per coordinate: 480 observations each
-    assert abs(np.median(ratio) - 1) < 0.1 and (np.abs(np.log(ratio)) < np.log(2)).all(), ratio
+    if ridge == 0:
+        ratio = params.r / truth.r  # the noise per coordinate: 480 observations each
+        assert abs(np.median(ratio) - 1) < 0.1 and (np.abs(np.log(ratio)) < np.log(2)).all(), ratio
     # the fitted model fills the missing entries about as well as the true one does
     oracle = lds.predict(truth, lds.e_step(truth, np.where(seen, Y, 0.0), seen))[0]
     fitted = lds.predict(params, post)[0]
     def err(m):
         return np.sqrt(np.mean((m - Y)[~seen] ** 2))
     assert err(fitted) < 1.15 * err(oracle), (err(fitted), err(oracle))
+
+
+def test_the_m_step_with_the_prior_maximises_the_expected_objective():
+    """Each coordinate's (c_d, mu_d, r_d) from Moments.params with a prior is the maximiser of its
+    expected complete-data log-likelihood plus log N(c_d; 0, r_d / lambda I): any perturbation
+    lowers it, and without the prior the maximiser is another (the plain least squares)."""
+    rng = np.random.default_rng(4)
+    p, Y = known_lds(rng, T=200)
+    seen = rng.random(Y.shape) > 0.3
+    Y0 = np.where(seen, Y, 0.0)
+    m = lds.moments(Y0[:, None], seen[:, None], lds.e_step_batch(p, Y0[:, None], seen[:, None]))
+    lam = 50.0
+    fit = m.params(1e-12, prior=lam)
+    K = p.A.shape[0]
+
+    def objective(c, mu, r, d):
+        w = np.r_[c, mu]
+        quad = m.yy[d] - 2 * w @ m.u[d] + w @ m.S[d] @ w
+        return (-0.5 * m.n[d] * np.log(r) - 0.5 * quad / r
+                - 0.5 * K * np.log(2 * np.pi * r / lam) - 0.5 * lam * c @ c / r)
+    for d in range(Y.shape[1]):
+        best = objective(fit.C[d], fit.mu[d], fit.r[d], d)
+        for _ in range(20):
+            dc, dmu, dr = 1e-3 * rng.normal(size=K), 1e-3 * rng.normal(), np.exp(1e-2 * rng.normal())
+            assert objective(fit.C[d] + dc, fit.mu[d] + dmu, fit.r[d] * dr, d) < best
+    plain = m.params(1e-12)
+    assert np.abs(plain.C - fit.C).max() > 1e-3 and (np.linalg.norm(fit.C, axis=1) < np.linalg.norm(plain.C, axis=1)).all()
+    assert lds.log_prior(plain) == 0.0 and np.isfinite(lds.log_prior(fit))
 
 
 def test_fits_side_by_side_are_the_fits_alone():

@@ -24,6 +24,11 @@ that the K states miss changes slowly, so the residual at the gap's ends is brid
   from the smoothed moments; each coordinate's row [c_d, mu_d] by least squares over the frames
   where it is observed, with the state's covariance, and r_d its expected residual there. Each
   is the exact maximiser given the moments (r floored at 1e-6 of the data's variance).
+- A prior on each row of C, c_d ~ N(0, (r_d / lambda) I) (RIDGE, `ridge` of the method; lambda
+  fixed from the PCA start): the row's M step becomes a ridge solve, so EM maximises the
+  log-likelihood plus log p(C) and that sum never decreases (a MAP EM; its trace). Not in DynaMMo:
+  without it a row fitted where its coordinate is seen extrapolates wildly in long gaps (RIDGE's
+  comment). `fill_shared`, fitted on thousands of frames, keeps plain maximum likelihood.
 - State dimension K: by default the principal components of the (linearly bridged) trial that
   reach 99.5 % of its variance, at most 32 (`state_dim` fixes it); the dynamics A are learned.
 - Coordinates: by default in the body's frame (bodyframe.py: the trial's centre and heading
@@ -49,6 +54,12 @@ LOG_2PI = np.log(2.0 * np.pi)
 NOISE_FLOOR = 1e-6  # r_d >= this times the data's variance (a coordinate explained exactly: r -> 0)
 MAX_CHUNKS = 32     # pieces EM learns from at once (fit_lds): beyond, the batched steps gain little
 MAX_STATE_DIM = 32  # the state dimension chosen from the trial's variance (initial) is at most this
+# The prior on each coordinate's row of C, c_d ~ N(0, (r_d / lambda) I), lambda = RIDGE x T x the
+# initial states' mean square (initial): a ridge worth RIDGE x T frames. Unregularised, a row fitted
+# on the frames where its coordinate is seen extrapolates wildly where the states go elsewhere in a
+# long gap: HDM_bd, half of a fifth of the markers missing (development mask), the LFIN finger 167 mm
+# off at K = 21 against 68 at K = 20, the trial 32.6 mm against 13.5. Not in DynaMMo.
+RIDGE = 1e-3
 
 
 @dataclasses.dataclass
@@ -60,6 +71,9 @@ class LDSParams:
     r: np.ndarray    # [D] observation noise variances
     m0: np.ndarray   # [K]
     V0: np.ndarray   # [K, K]
+    # lambda of the prior on each coordinate's row of C, c_d ~ N(0, (r_d / lambda) I) (RIDGE);
+    # 0: none, plain maximum likelihood
+    prior: float = 0.0
 
 
 @dataclasses.dataclass
@@ -176,10 +190,10 @@ def m_step(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float) -> LD
 
 
 def m_step_batch(Y: np.ndarray, seen: np.ndarray, post: Posterior, floor: float,
-                 groups: MaskGroups | None = None) -> LDSParams:
+                 groups: MaskGroups | None = None, prior: float = 0.0) -> LDSParams:
     """m_step for B sequences of one model (Y [T, B, D], the posterior of e_step_batch): the
     sums run over every sequence's frames, and m0, V0 are those of the B first states."""
-    return moments(Y, seen, post, groups).params(floor)
+    return moments(Y, seen, post, groups).params(floor, prior)
 
 
 @dataclasses.dataclass
@@ -202,17 +216,30 @@ class Moments:
     def __add__(self, other: "Moments") -> "Moments":
         return Moments(**{f.name: getattr(self, f.name) + getattr(other, f.name) for f in dataclasses.fields(self)})
 
-    def params(self, floor: float) -> LDSParams:
-        """The parameters that maximise the expected complete-data log-likelihood (each the exact
-        maximiser given the moments; r floored at `floor`)."""
+    def params(self, floor: float, prior: float = 0.0) -> LDSParams:
+        """The parameters that maximise the expected complete-data log-likelihood plus the log
+        prior of the rows of C (`prior`: its lambda, LDSParams.prior), each the exact maximiser
+        given the moments; r floored at `floor`. With the prior, (c_d, mu_d, r_d) jointly: the
+        ridge solve (S_d + lambda diag(1, .., 1, 0)) [c_d; mu_d] = u_d, then
+        r_d = (yy_d - [c_d; mu_d] . u_d) / (n_d + K), the K from the prior's normaliser."""
         K = self.before.shape[0]
         m0 = self.first / self.starts
         V0 = _sym(self.first_second / self.starts - np.outer(m0, m0)) + 1e-9 * np.eye(K)
         A = np.linalg.solve(self.before.T, self.lag.T).T   # sum E[x_(t+1) x_t^T] (sum E[x_t x_t^T])^-1
         Q = _sym((self.after - A @ self.lag.T) / max(self.steps, 1))
-        coef = np.linalg.solve(self.S + 1e-12 * np.eye(K + 1)[None], self.u[..., None])[..., 0]
-        r = (self.yy - (coef * self.u).sum(axis=1)) / np.maximum(self.n, 1.0)
-        return LDSParams(A, Q, coef[:, :K], coef[:, K], np.maximum(r, floor), m0, V0)
+        ridge = np.diag(np.r_[np.full(K, prior), 0.0]) + 1e-12 * np.eye(K + 1)
+        coef = np.linalg.solve(self.S + ridge[None], self.u[..., None])[..., 0]
+        r = (self.yy - (coef * self.u).sum(axis=1)) / (np.maximum(self.n, 1.0) + (K if prior > 0 else 0))
+        return LDSParams(A, Q, coef[:, :K], coef[:, K], np.maximum(r, floor), m0, V0, prior)
+
+
+def log_prior(p: LDSParams) -> float:
+    """log p(C) under the prior of its rows, c_d ~ N(0, (r_d / lambda) I); 0 without one. EM's
+    trace is the log-likelihood plus this, which then never decreases (a MAP EM)."""
+    if p.prior <= 0:
+        return 0.0
+    K = p.C.shape[1]
+    return float(np.sum(-0.5 * K * np.log(2 * np.pi * p.r / p.prior) - 0.5 * p.prior * (p.C ** 2).sum(axis=1) / p.r))
 
 
 def moments(Y: np.ndarray, seen: np.ndarray, post: Posterior, groups: MaskGroups | None = None) -> Moments:
@@ -249,9 +276,11 @@ def _sym(M):
     return 0.5 * (M + M.T)
 
 
-def initial(Y: np.ndarray, seen: np.ndarray, K: int | None, floor: float) -> LDSParams:
+def initial(Y: np.ndarray, seen: np.ndarray, K: int | None, floor: float, ridge: float = 0.0) -> LDSParams:
     """A start from the PCA of the trial with its gaps bridged by straight lines: C the leading
-    axes, the states their scores, A and Q by least squares on the scores, r the residual."""
+    axes, the states their scores, A and Q by least squares on the scores, r the residual.
+    `ridge` sets the prior on the rows of C (RIDGE): lambda = ridge x T x the scores' mean square,
+    fixed for the whole EM, so that the prior weighs as ridge x T frames would."""
     T, D = Y.shape
     Z = bridged(Y, seen)
     mu = Z.mean(axis=0)
@@ -266,7 +295,8 @@ def initial(Y: np.ndarray, seen: np.ndarray, K: int | None, floor: float) -> LDS
     step = x[1:] - x[:-1] @ A.T
     Q = _sym(np.cov(step.T).reshape(K, K)) + 1e-6 * np.eye(K) * max(np.var(x), 1e-12) if T > 2 else np.eye(K)
     r = np.maximum(np.var(Z - mu - x @ C.T, axis=0), floor)
-    return LDSParams(A, Q, C, mu, r, x[0].copy(), _sym(np.cov(x.T).reshape(K, K)) + 1e-6 * np.eye(K))
+    prior = float(ridge * T * np.mean(x ** 2)) if ridge > 0 else 0.0
+    return LDSParams(A, Q, C, mu, r, x[0].copy(), _sym(np.cov(x.T).reshape(K, K)) + 1e-6 * np.eye(K), prior)
 
 
 def bridged(Y: np.ndarray, seen: np.ndarray) -> np.ndarray:
@@ -291,7 +321,7 @@ def chunked(Y: np.ndarray, seen: np.ndarray, chunks: int) -> tuple[np.ndarray, n
 
 
 def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_iter: int = 100,
-            tol: float = 1e-6, chunks: int = 1) -> tuple[LDSParams, Posterior, list[float]]:
+            tol: float = 1e-6, chunks: int = 1, ridge: float | None = None) -> tuple[LDSParams, Posterior, list[float]]:
     """EM from `initial` until the log-likelihood's relative gain is below `tol`. Returns the
     parameters, the posterior of the whole trial under them, and the log-likelihood per iteration.
 
@@ -301,7 +331,7 @@ def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_i
     over a piece's length, `chunks` times fewer Python-level steps (gaussian_chain.py). The
     likelihood traced, which EM never lowers, is that model's; the posterior returned is the
     whole trial's, one chain, under the learned parameters."""
-    return run_em([_EMRun(Y, seen, state_dim, tol, chunks)], [max_iter])[0]
+    return run_em([_EMRun(Y, seen, state_dim, tol, chunks, RIDGE if ridge is None else ridge)], [max_iter])[0]
 
 
 # run_em runs models side by side while their chains' blocks (frames x sequences x K^2
@@ -330,7 +360,7 @@ def run_em(runs: list["_EMRun"], max_iters: list[int], finish=None) -> list:
                 break
             progress.step("lds EM iteration", it + 1, max(budgets))
             for f in running:
-                f.params = m_step_batch(f.Yc, f.sc, f.post, f.floor, f.groups)
+                f.params = m_step_batch(f.Yc, f.sc, f.post, f.floor, f.groups, f.params.prior)
             _posteriors(running)
         whole = e_step_models([f.params for f in batch], [f.Y[:, None] for f in batch],
                               [f.seen[:, None] for f in batch], [MaskGroups.of(f.seen[:, None]) for f in batch])
@@ -345,17 +375,17 @@ def run_em(runs: list["_EMRun"], max_iters: list[int], finish=None) -> list:
 class _EMRun:
     """One trial's EM in run_em: its data in pieces, parameters, posterior and trace."""
 
-    def __init__(self, Y, seen, state_dim, tol, chunks):
+    def __init__(self, Y, seen, state_dim, tol, chunks, ridge=RIDGE):
         self.Y, self.seen, self.tol = Y, seen, tol
         self.floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
-        self.params = initial(Y, seen, state_dim, self.floor)
+        self.params = initial(Y, seen, state_dim, self.floor, ridge)
         self.Yc, self.sc = chunked(Y, seen, max(1, min(int(chunks), len(Y) // 2)))
         self.groups = MaskGroups.of(self.sc)
         self.trace, self.done, self.post, self.result = [], False, None, None
 
     def took(self, post: Posterior):
         self.post = post
-        self.trace.append(post.loglik)
+        self.trace.append(post.loglik + log_prior(self.params))
         self.done = converged(self.trace, self.tol)
 
 
@@ -399,7 +429,7 @@ class TrialFit:
 def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                frame: str = "body", chunk_frames: int = 240, checks: bool = False,
                meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None,
-               refit_iter: int | None = None) -> TrialFit:
+               refit_iter: int | None = None, ridge: float | None = None) -> TrialFit:
     """The LDS of one trial [T, D] (data units, NaN where missing; markers as XYZ columns when
     `frame` is "body"), fitted by EM on its observed entries. With `checks`, every observed entry
     is also predicted with it hidden: FOLDS complementary folds (blocks of the trial's typical gap
@@ -412,13 +442,13 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
     many of the folds are refitted (all by default); the others' entries get no check. `refit_iter`:
     the EM iterations of each refit (REFIT_ITER by default)."""
     return fill_trials([data], state_dim, max_iter, tol, frame, chunk_frames, checks, meet_data, blackout_checks,
-                       refits, refit_iter)[0]
+                       refits, refit_iter, ridge)[0]
 
 
 def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                 frame: str = "body", chunk_frames: int = 240, checks: bool = False,
                 meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None,
-                refit_iter: int | None = None) -> list[TrialFit]:
+                refit_iter: int | None = None, ridge: float | None = None) -> list[TrialFit]:
     """fill_trial of several trials, each its own model: the EMs of trials of one length (and of
     each trial's check refits) run side by side (run_em), with the same numbers as one by one.
     What gains: short trials, whose E steps are mostly Python-level steps (the 70-frame clips of
@@ -430,13 +460,14 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     if int(refit_iter) != refit_iter or refit_iter < 1:
         raise ValueError("refit_iter must be a whole number >= 1")
     refit_iter = int(refit_iter)
+    ridge = RIDGE if ridge is None else float(ridge)
     prepared = [_Prepared(data, frame, chunk_frames) for data in datas]
     runs, budgets, owner = [], [], []  # owner: each run's trial
     mains = []                         # per trial: the index of its fit's run
     folds = [[] for _ in prepared]     # per trial: (index of the refit's run, the entries it hides)
     blackouts = [None] * len(prepared)  # per trial: the frames its checks hide whole (check_folds)
     for k, trial in enumerate(prepared):
-        main = _EMRun(trial.Z, trial.seen, state_dim, tol, trial.chunks)
+        main = _EMRun(trial.Z, trial.seen, state_dim, tol, trial.chunks, ridge)
         mains.append(len(runs))
         runs.append(main), budgets.append(max_iter), owner.append(k)
         if checks:
@@ -449,7 +480,7 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
                 hide = fold == f
                 kept = trial.seen & ~hide
                 folds[k].append((len(runs), hide))
-                runs.append(_EMRun(np.where(kept, trial.Z, 0.0), kept, K, tol, trial.chunks))
+                runs.append(_EMRun(np.where(kept, trial.Z, 0.0), kept, K, tol, trial.chunks, ridge))
                 budgets.append(refit_iter), owner.append(k)
     results = [None] * len(runs)
     shape = [(len(r.Y), r.params.A.shape[0]) for r in runs]  # run_em's chains: one length, one K
@@ -594,11 +625,11 @@ def _fit_pieces(pieces: tuple[np.ndarray, np.ndarray], state_dim: int | None, ma
             loglik += post.loglik
             part = moments(y, s, post, groups)
             total = part if total is None else total + part
-        trace.append(loglik)
+        trace.append(loglik + log_prior(params))
         if it == max_iter or converged(trace, tol):
             break
         progress.step("shared lds EM iteration", it + 1, max_iter)
-        params = total.params(floor)
+        params = total.params(floor, params.prior)
     return params, trace
 
 
@@ -769,14 +800,15 @@ class LDS(Method):
     # checks no longer ask for four folds (the fills are unchanged); 9: 50 EM iterations, not 100 (on the
     # development masks of docs/results/lds-iterations the fills were as good or better in 10 of 12
     # cases, 11 % worse on HDM_bd with every marker damaged), and one fold's refit calibrates the sd
-    # outside black-outs in a trial of LONG_TRIAL_FRAMES or more, not two (docs/results/lds-calibration)
-    version = 9
+    # outside black-outs in a trial of LONG_TRIAL_FRAMES or more, not two (docs/results/lds-calibration);
+    # 10: a prior on the rows of C (RIDGE, MAP EM; docs/results/lds-ridge)
+    version = 10
     single_trial = True
     independent_sequences = True
     has_variance = True
 
     def __init__(self, state_dim: int = 0, max_iter: int = 50, tol: float = 1e-6, frame: str = "body",
-                 chunk_frames: int = 240, calibrate: bool = True):
+                 chunk_frames: int = 240, calibrate: bool = True, ridge: float = RIDGE):
         if int(state_dim) != state_dim or state_dim < 0:
             raise ValueError("state_dim must be a whole number >= 0 (0: chosen from the trial's variance)")
         if int(max_iter) != max_iter or max_iter < 1:
@@ -790,6 +822,9 @@ class LDS(Method):
         self.state_dim, self.max_iter, self.tol, self.frame = int(state_dim), int(max_iter), float(tol), frame
         self.chunk_frames = int(chunk_frames)
         self.calibrate = bool(calibrate)
+        if not ridge >= 0:
+            raise ValueError("ridge must be >= 0 (0: no prior on the rows of C)")
+        self.ridge = float(ridge)
 
     def costly(self, values):
         return True  # EM: a hundred passes over the trial
@@ -800,7 +835,8 @@ class LDS(Method):
     def for_validation(self) -> "LDS":
         # the checks calibrate the sd only (fill_trial): the fills, all that --validate scores, are
         # the same without them, at about half the time
-        return LDS(self.state_dim, self.max_iter, self.tol, self.frame, self.chunk_frames, calibrate=False)
+        return LDS(self.state_dim, self.max_iter, self.tol, self.frame, self.chunk_frames, calibrate=False,
+                   ridge=self.ridge)
 
     def _fit(self, Y, rng, context):
         N, T, D = Y.shape
@@ -829,7 +865,8 @@ class LDS(Method):
                 refits = 1 if len(data) >= LONG_TRIAL_FRAMES else CALIBRATION_REFITS
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
                              self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
-                             meet_data=True, blackout_checks=True, refits=refits, refit_iter=CALIBRATION_REFIT_ITER)
+                             meet_data=True, blackout_checks=True, refits=refits, refit_iter=CALIBRATION_REFIT_ITER,
+                             ridge=self.ridge)
             never += int((seen.sum(axis=0) == 0).sum())
             mean[n] = context.from_data(fit.values)
             var[n] = fit.calibrated_variance(seen) / context.units_per_value ** 2

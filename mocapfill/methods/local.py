@@ -964,7 +964,9 @@ class Local(Method):
         heavy = [heavily_damaged(X) for X in Xs]
         wanted = [self._wants_dynamics(X, h) for X, h in zip(Xs, heavy)]
         own = [w and g is None for w, g in zip(wanted, given)]
-        fits = iter(lds_fill_trials([X for X, o in zip(Xs, own) if o], checks=True) if any(own) else [])
+        # ridge 0: the LDS as `local` 10 fitted it; the prior on C's rows that `lds` 10 uses
+        # (lds.RIDGE) is not yet measured here
+        fits = iter(lds_fill_trials([X for X, o in zip(Xs, own) if o], checks=True, ridge=0.0) if any(own) else [])
         out = []
         for X, across, h, w, g in zip(Xs, acrosses, heavy, wanted, given):
             fit = g if w else None
