@@ -84,8 +84,9 @@ def test_em_never_lowers_the_likelihood_and_recovers_a_known_lds(ridge):
     truth, Y = known_lds(rng, T=600)
     seen = rng.random(Y.shape) > 0.2
     seen[200:230] = False
-    params, post, trace = lds.fit_lds(np.where(seen, Y, 0.0), seen, state_dim=4, max_iter=200, tol=1e-10,
-                                      ridge=ridge)
+    # (with the prior, 80 iterations: its own recovery test, the plain one takes 200)
+    params, post, trace = lds.fit_lds(np.where(seen, Y, 0.0), seen, state_dim=4, max_iter=200 if ridge == 0 else 80,
+                                      tol=1e-10, ridge=ridge)
     assert (params.prior > 0) == (ridge > 0)
     steps = np.diff(trace)
     assert (steps >= -1e-7 * np.abs(np.array(trace[1:]))).all() and trace[-1] > trace[0]
