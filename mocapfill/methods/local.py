@@ -881,8 +881,10 @@ class Local(Method):
     # 7: black-outs bridged by splines weighted on pretend black-outs (blackouts.py), not the line;
     # 8: under heavy damage (heavily_damaged) the trial's LDS as a predictor and each gap scored alone;
     # 9: with --cycles over two or more files, that LDS is one model shared by the files (shared_dynamics);
-    # 10: one per movement class (continued from the model of all) when a cut table names classes
-    version = 10
+    # 10: one per movement class (continued from the model of all) when a cut table names classes;
+    # 11: the trial's own LDS with the prior on C's rows of `lds` 10 (lds.RIDGE; on development
+    # masks with every marker damaged 12-18 % lower RMSE: docs/results/heavy-damage)
+    version = 11
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
@@ -964,9 +966,7 @@ class Local(Method):
         heavy = [heavily_damaged(X) for X in Xs]
         wanted = [self._wants_dynamics(X, h) for X, h in zip(Xs, heavy)]
         own = [w and g is None for w, g in zip(wanted, given)]
-        # ridge 0: the LDS as `local` 10 fitted it; the prior on C's rows that `lds` 10 uses
-        # (lds.RIDGE) is not yet measured here
-        fits = iter(lds_fill_trials([X for X, o in zip(Xs, own) if o], checks=True, ridge=0.0) if any(own) else [])
+        fits = iter(lds_fill_trials([X for X, o in zip(Xs, own) if o], checks=True) if any(own) else [])
         out = []
         for X, across, h, w, g in zip(Xs, acrosses, heavy, wanted, given):
             fit = g if w else None
