@@ -79,7 +79,8 @@ def test_em_never_lowers_the_likelihood_and_recovers_a_known_lds(ridge):
     """Plain maximum likelihood (ridge 0) and the default, with the prior on the rows of C: EM's
     objective (the log-likelihood, plus the log prior with one) never decreases, and A's spectrum
     and the fills are recovered. The noise r is recovered by plain EM; the prior, which shrinks
-    C, leaves part of the signal to r (median 1.27 x the truth here), so it is not checked there."""
+    C, leaves part of the signal to r (median 1.27 x the truth after 200 iterations), so it is not
+    checked there."""
     rng = np.random.default_rng(1)
     truth, Y = known_lds(rng, T=600)
     seen = rng.random(Y.shape) > 0.2

@@ -321,17 +321,18 @@ def chunked(Y: np.ndarray, seen: np.ndarray, chunks: int) -> tuple[np.ndarray, n
 
 
 def fit_lds(Y: np.ndarray, seen: np.ndarray, state_dim: int | None = None, max_iter: int = 100,
-            tol: float = 1e-6, chunks: int = 1, ridge: float | None = None) -> tuple[LDSParams, Posterior, list[float]]:
-    """EM from `initial` until the log-likelihood's relative gain is below `tol`. Returns the
-    parameters, the posterior of the whole trial under them, and the log-likelihood per iteration.
+            tol: float = 1e-6, chunks: int = 1, ridge: float = RIDGE) -> tuple[LDSParams, Posterior, list[float]]:
+    """EM from `initial` until the objective's relative gain is below `tol`. Returns the
+    parameters, the posterior of the whole trial under them, and the objective per iteration: the
+    log-likelihood plus log p(C) (log_prior; `ridge` 0: the log-likelihood alone).
 
     With `chunks` > 1 the parameters are learned from the trial cut into that many consecutive
     pieces, taken as independent sequences of one model (EM for several sequences: the chain
     is broken at chunks - 1 of its T - 1 links): each pass over the frames is one batched pass
     over a piece's length, `chunks` times fewer Python-level steps (gaussian_chain.py). The
-    likelihood traced, which EM never lowers, is that model's; the posterior returned is the
+    objective traced, which EM never lowers, is that model's; the posterior returned is the
     whole trial's, one chain, under the learned parameters."""
-    return run_em([_EMRun(Y, seen, state_dim, tol, chunks, RIDGE if ridge is None else ridge)], [max_iter])[0]
+    return run_em([_EMRun(Y, seen, state_dim, tol, chunks, ridge)], [max_iter])[0]
 
 
 # run_em runs models side by side while their chains' blocks (frames x sequences x K^2
@@ -429,7 +430,7 @@ class TrialFit:
 def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                frame: str = "body", chunk_frames: int = 240, checks: bool = False,
                meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None,
-               refit_iter: int | None = None, ridge: float | None = None) -> TrialFit:
+               refit_iter: int | None = None, ridge: float = RIDGE) -> TrialFit:
     """The LDS of one trial [T, D] (data units, NaN where missing; markers as XYZ columns when
     `frame` is "body"), fitted by EM on its observed entries. With `checks`, every observed entry
     is also predicted with it hidden: FOLDS complementary folds (blocks of the trial's typical gap
@@ -448,7 +449,7 @@ def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 1
 def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
                 frame: str = "body", chunk_frames: int = 240, checks: bool = False,
                 meet_data: bool = False, blackout_checks: bool = False, refits: int | None = None,
-                refit_iter: int | None = None, ridge: float | None = None) -> list[TrialFit]:
+                refit_iter: int | None = None, ridge: float = RIDGE) -> list[TrialFit]:
     """fill_trial of several trials, each its own model: the EMs of trials of one length (and of
     each trial's check refits) run side by side (run_em), with the same numbers as one by one.
     What gains: short trials, whose E steps are mostly Python-level steps (the 70-frame clips of
@@ -460,7 +461,6 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     if int(refit_iter) != refit_iter or refit_iter < 1:
         raise ValueError("refit_iter must be a whole number >= 1")
     refit_iter = int(refit_iter)
-    ridge = RIDGE if ridge is None else float(ridge)
     prepared = [_Prepared(data, frame, chunk_frames) for data in datas]
     runs, budgets, owner = [], [], []  # owner: each run's trial
     mains = []                         # per trial: the index of its fit's run
