@@ -7,6 +7,7 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from mocapfill import formats, methods, pipeline
+from mocapfill.damage import MaskOptions, damage, file_rng
 from mocapfill.methods import lds
 from mocapfill.recording import largest_steps
 
@@ -290,26 +291,33 @@ def test_lds_repairs_a_real_trial_keeping_observed_values():
 
 
 # the checks that calibrate `--method lds`'s sd in a trial without black-outs (LDS._fit)
-AS_LDS = {"refits": lds.CALIBRATION_REFITS, "refit_iter": lds.CALIBRATION_REFIT_ITER}
+AS_LDS = {"max_iter": lds.LDS().max_iter, "meet_data": True, "refits": lds.CALIBRATION_REFITS,
+          "refit_iter": lds.CALIBRATION_REFIT_ITER}
+
+
+def _coverage(name: str, options: MaskOptions, seeds=(0, 1, 2)) -> tuple[float, float]:
+    """The share of the removed values within +-2 sd, the masks of `seeds` pooled (each drawn as
+    `mocapfill mask` draws a file's), under the LDS's own sd and under the calibrated sd."""
+    rec = formats.read(fixture(name))
+    raw, calibrated = [], []
+    for seed in seeds:
+        X = np.where(damage(rec, dataclasses.replace(options, seed=seed), file_rng(seed, 0)), np.nan, rec.values)
+        hidden = np.isnan(X)
+        fit = lds.fill_trial(X, checks=True, **AS_LDS)
+        err, sd = np.abs(fit.values - rec.values)[hidden], np.sqrt(fit.variance)[hidden]
+        raw.append(err <= 2 * sd)
+        calibrated.append(err <= 2 * sd * fit.sd_scale)
+    return float(np.concatenate(raw).mean()), float(np.concatenate(calibrated).mean())
 
 
 def test_the_sd_is_calibrated_on_cross_fitted_checks():
-    """The LDS's own posterior sd is far too small on real motion (every marker of a CMU dance
-    excerpt missing half its frames: its +-2 sd holds 40 % of the true values); scaled so that the
-    refitted checks' errors have a normal's median |z|, it holds 90-99.5 % (98 % measured). The
-    checks as `--method lds` makes them (LDS._fit: two folds, 20-iteration refits)."""
-    truth = formats.read(fixture("cmu_85_02_200.c3d")).values
-    T, M = len(truth), truth.shape[1] // 3
-    X = truth.copy().reshape(T, M, 3)
-    for m in range(M):  # 20-frame gaps every 40 frames, staggered
-        for start in range(3 * (m % 10), T - 20, 40):
-            X[start:start + 20, m] = np.nan
-    X = X.reshape(T, -1)
-    hidden = np.isnan(X)
-    fit = lds.fill_trial(X, checks=True, **AS_LDS)
-    err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden]
-    raw, calibrated = np.mean(err <= 2 * sd), np.mean(err <= 2 * sd * fit.sd_scale)
-    assert raw < 0.6 and 0.9 <= calibrated <= 0.995, (raw, calibrated, fit.sd_scale)
+    """The LDS's own posterior sd is too small on real motion (every marker of a CMU dance
+    excerpt damaged as `mocapfill mask --ratio 0.3 --segment-seconds 1` damages it: its +-2 sd
+    holds 80 % of the true values); scaled so that the 90 % quantile of the refitted checks' |z|
+    is a normal's (SD_QUANTILE), it holds 90-98 %, issue 24's band (96 % measured). The checks as
+    `--method lds` makes them (LDS._fit: two folds, 20-iteration refits)."""
+    raw, calibrated = _coverage("cmu_85_02_200.c3d", MaskOptions(ratio=0.3, segment_seconds=1.0))
+    assert raw < 0.85 and 0.9 <= calibrated <= 0.98, (raw, calibrated)
 
 
 def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
@@ -351,22 +359,25 @@ def test_fewer_refits_give_the_same_checks_of_their_folds(monkeypatch):
                      (lds.CALIBRATION_REFITS, lds.CALIBRATION_REFIT_ITER), (1, lds.CALIBRATION_REFIT_ITER)]
 
 
-def test_the_sd_is_calibrated_on_the_damaged_coordinates():
-    """With a fifth of the markers damaged, checks of the intact markers (easier to predict) made
-    the scale too small (+-2 sd held 87 % of the true values for one of these three damages); the
-    checks of the coordinates with gaps alone give 90-99.5 % on each (98-99.4 % measured)."""
-    truth = formats.read(fixture("cmu_85_02_200.c3d")).values
-    T, M = len(truth), truth.shape[1] // 3
-    for offset in range(3):
-        X = truth.copy().reshape(T, M, 3)
-        for m in range(offset, M, 5):  # 20-frame gaps every 40 frames, staggered
-            for start in range(3 * (m % 10), T - 20, 40):
-                X[start:start + 20, m] = np.nan
-        X = X.reshape(T, -1)
-        hidden = np.isnan(X)
-        fit = lds.fill_trial(X, checks=True, **AS_LDS)
-        err, sd = np.abs(fit.values - truth)[hidden], np.sqrt(fit.variance)[hidden] * fit.sd_scale
-        assert 0.9 <= np.mean(err <= 2 * sd) <= 0.995, (offset, np.mean(err <= 2 * sd), fit.sd_scale)
+def test_the_sd_is_calibrated_on_the_damaged_coordinates(monkeypatch):
+    """With a fifth of the markers damaged, the checks of the intact markers are easier to
+    predict than the damaged ones': calibrated on every coordinate's checks, the scale is smaller
+    (on the CMU dance excerpt damaged as `mocapfill mask --ratio 0.5 --units-frac 0.2
+    --segment-seconds 1` damages it, three masks pooled: 92.8 % within +-2 sd, against 97.8 % on
+    the damaged coordinates' checks alone, which give 90-99 %)."""
+    options = MaskOptions(ratio=0.5, units_frac=0.2, segment_seconds=1.0)
+    raw, calibrated = _coverage("cmu_85_02_200.c3d", options)
+    assert raw < 0.8 and 0.9 <= calibrated <= 0.99, (raw, calibrated)
+
+    def every_coordinate(trial, folds, check_blackouts):  # check_z_scores without its choice of coordinates
+        outside, inside = [], []
+        for hide, (guess, guess_var) in folds:
+            z = (guess - trial.data) / np.sqrt(guess_var)
+            outside.append(z[hide & trial.seen & ~check_blackouts[:, None]])
+            inside.append(z[hide & trial.seen & check_blackouts[:, None]])
+        return outside, inside
+    monkeypatch.setattr(lds, "check_z_scores", every_coordinate)
+    assert _coverage("cmu_85_02_200.c3d", options)[1] < calibrated
 
 
 def test_fills_meet_the_data_at_both_ends_of_each_gap():

@@ -212,8 +212,8 @@ def test_heavy_damage_brings_in_the_trials_dynamics():
     """Every marker losing half its frames (no intact marker) is heavy damage: `local` weighs a
     dynamics predictor with its neighbour-based fills by their pretend-gap scores, gap by gap. An
     exact predictor (the truth itself) is found out by its cross-fitted scores and takes the
-    fills; a fifth of the markers damaged is not heavy, and the fill is exactly the one without
-    the dynamics. (On the shared trials the LDS's gain is measured in docs/results/heavy-damage.)"""
+    fills; a fifth of the markers damaged is not heavy, nor are black-outs alone, and the fill is
+    exactly the one without the dynamics. (On the shared trials the LDS's gain is measured in docs/results/heavy-damage.)"""
     truth = _oscillating_markers()
     X = truth.copy().reshape(400, 12, 3)
     for m in range(12):  # 25-frame gaps every 50 frames, staggered: half the markers seen at each frame
@@ -231,6 +231,12 @@ def test_heavy_damage_brings_in_the_trials_dynamics():
     light = truth.copy()
     light[100:140, 0:3] = light[200:230, 6:9] = np.nan
     assert not L.heavily_damaged(light)
+    blackouts = truth.copy()
+    blackouts[::4] = np.nan  # a quarter of the frames blacked out: not heavy, the rest is intact
+    assert not L.heavily_damaged(blackouts)
+    np.testing.assert_array_equal(L.Local().fill_trial(blackouts).values,
+                                  L.Local(dynamics="off").fill_trial(blackouts).values)
+    assert L.heavily_damaged(np.where(np.arange(400)[:, None] % 4 == 0, np.nan, X))  # black-outs and heavy damage
     np.testing.assert_array_equal(L.Local().fill_trial(light).values, L.Local(dynamics="off").fill_trial(light).values)
 
 

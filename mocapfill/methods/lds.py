@@ -707,12 +707,11 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list, check_blackouts: np
     z_scores, z_blackouts = check_z_scores(trial, folds, check_blackouts)
     # the model's own variance is too small where the motion is not a linear system (its
     # +-2 sd held 36-74 % of the true values on the shared trials): scaled so that the
-    # checks' errors, in their own model's sd, have the median |z| of a normal, 0.674 (their
-    # 95 % quantile overshot: 98.5-99.4 % held, the refits having a quarter less data; higher
-    # quantiles than the median widen the sd of short trials most, whose checks have the
-    # heaviest tails: docs/results/lds-calibration)
-    fit.sd_scale = _scale(z_scores, 0.5)
-    # in a black-out the errors are heavier-tailed than a normal of that median (+-2 sd held
+    # checks' errors, in their own model's sd, have the SD_QUANTILE quantile of a normal's |z|
+    # (docs/results/lds-calibration: the median left 85_02's +-2 sd at 82-83 %, the real gaps'
+    # errors being heavier-tailed than the checks'; the 95 % quantile overshot)
+    fit.sd_scale = _scale(z_scores, SD_QUANTILE)
+    # in a black-out the errors are heavier-tailed still (with the checks' median, +-2 sd held
     # 78-89 % of the true values): there the scale matches the 95 % quantile of the black-out
     # checks' |z| to a normal's, the level of the +-2 sd band itself
     fit.blackout_sd_scale = _scale(z_blackouts, BLACKOUT_QUANTILE) if check_blackouts.any() else fit.sd_scale
@@ -762,6 +761,7 @@ def blackout_blocks(seen: np.ndarray) -> np.ndarray:
 
 FOLDS = 4        # each check hides a quarter of the observed entries, in gap-sized blocks
 BLACKOUT_SHARE = 0.25    # the black-out checks hide at most this share of the frames (blackout_blocks)
+SD_QUANTILE = 0.9  # the quantile of the checks' |z| that calibrates the sd outside black-outs
 BLACKOUT_QUANTILE = 0.95  # the quantile of their |z| that calibrates the sd in black-outs
 CALIBRATION_REFITS = 2    # folds refitted when the checks only calibrate the sd (LDS; all with black-outs)
 LONG_TRIAL_FRAMES = 1000  # ... one in a trial of at least this many frames, whose one fold has checks enough
@@ -801,8 +801,9 @@ class LDS(Method):
     # development masks of docs/results/lds-iterations the fills were as good or better in 10 of 12
     # cases, 11 % worse on HDM_bd with every marker damaged), and one fold's refit calibrates the sd
     # outside black-outs in a trial of LONG_TRIAL_FRAMES or more, not two (docs/results/lds-calibration);
-    # 10: a prior on the rows of C (RIDGE, MAP EM; docs/results/lds-ridge)
-    version = 10
+    # 10: a prior on the rows of C (RIDGE, MAP EM; docs/results/lds-ridge); 11: the sd calibrated on the
+    # 90 % quantile of the checks' |z| (SD_QUANTILE), not their median (the fills are unchanged)
+    version = 11
     single_trial = True
     independent_sequences = True
     has_variance = True

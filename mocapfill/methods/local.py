@@ -883,8 +883,11 @@ class Local(Method):
     # 9: with --cycles over two or more files, that LDS is one model shared by the files (shared_dynamics);
     # 10: one per movement class (continued from the model of all) when a cut table names classes;
     # 11: the trial's own LDS with the prior on C's rows of `lds` 10 (lds.RIDGE; on development
-    # masks with every marker damaged 12-18 % lower RMSE: docs/results/heavy-damage)
-    version = 11
+    # masks with every marker damaged 12-18 % lower RMSE: docs/results/heavy-damage); 12: black-out
+    # frames do not count towards heavy damage (heavily_damaged): black-outs alone bring in no LDS; the
+    # LDS of a trial of LONG_DYNAMICS_FRAMES or more runs 50 EM iterations, not 100, and every check's
+    # refit 20, not 30 (DYNAMICS_ITER)
+    version = 12
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
@@ -966,12 +969,18 @@ class Local(Method):
         heavy = [heavily_damaged(X) for X in Xs]
         wanted = [self._wants_dynamics(X, h) for X, h in zip(Xs, heavy)]
         own = [w and g is None for w, g in zip(wanted, given)]
-        fits = iter(lds_fill_trials([X for X, o in zip(Xs, own) if o], checks=True) if any(own) else [])
+        fits = {}
+        for long in (False, True):
+            mine = [k for k, X in enumerate(Xs) if own[k] and (len(X) >= LONG_DYNAMICS_FRAMES) == long]
+            if mine:
+                done = lds_fill_trials([Xs[k] for k in mine], max_iter=DYNAMICS_ITER[long], checks=True,
+                                       refit_iter=DYNAMICS_REFIT_ITER)
+                fits.update(zip(mine, done))
         out = []
-        for X, across, h, w, g in zip(Xs, acrosses, heavy, wanted, given):
+        for k, (X, across, h, w, g) in enumerate(zip(Xs, acrosses, heavy, wanted, given)):
             fit = g if w else None
             if w and g is None:
-                own_fit = next(fits)
+                own_fit = fits[k]
                 fit = (own_fit.values, own_fit.checks)
             # pooling a marker's pretend-gap errors over its gaps assumes a predictor is the same in
             # each; under heavy damage each gap has its own few neighbours seen through it, and the
@@ -1001,15 +1010,27 @@ class Local(Method):
 # of the marker-frames: with every marker losing a tenth of its frames (HDM_bd) the dynamics
 # changed nothing (2.9 mm either way) and cost 12 times the time; from 30 % on they pay
 HEAVY_MISSING = 0.2
+# the EM iterations of the trial's own LDS (fill_trials): DYNAMICS_ITER[trial of LONG_DYNAMICS_FRAMES
+# or more], each check's refit DYNAMICS_REFIT_ITER. On development masks with every marker damaged
+# (seed 5, ratios 0.3 and 0.5) 50 and 20 iterations gave the RMSE of 100 and 30 on HDM_bd (6.3
+# and 10.9 mm either way) and HDM_mm (9.0 against 9.3, 14.1 either way) at 0.6-0.7 x the time; on
+# 85_02 (810 frames) the fit's 50 cost 6 % (68.4 against 64.7 mm at ratio 0.5), the refits' 20 nothing
+LONG_DYNAMICS_FRAMES = 1000
+DYNAMICS_ITER = {False: 100, True: 50}
+DYNAMICS_REFIT_ITER = 20
 
 
 def heavily_damaged(X: np.ndarray) -> bool:
     """Damage the neighbour-based predictors handle poorly: fewer than three markers seen in
     every frame (PredictMissingMarkers' PCA has no intact markers to stand on, and most gaps few
     neighbours seen through them) and at least HEAVY_MISSING of the marker-frames missing, in a
-    trial long enough to learn dynamics from (60 frames)."""
+    trial long enough to learn dynamics from (60 frames). Black-outs (frames where nothing is
+    seen) do not count: their fill comes from the frames around them (blackouts.py, after the
+    other frames' gaps are filled), so the LDS would be fitted for nothing; with a fifth of the
+    frames blacked out it took 116 s a trial of HDM_bd, and the fill was the same."""
     seen = ~np.isnan(X.reshape(len(X), -1, 3)).any(axis=2)
-    return len(X) >= 60 and seen.all(axis=0).sum() < 3 and (~seen).mean() >= HEAVY_MISSING
+    seen = seen[seen.any(axis=1)]
+    return len(seen) >= 60 and seen.all(axis=0).sum() < 3 and (~seen).mean() >= HEAVY_MISSING
 
 
 def template_fill(X: np.ndarray, marker: int, donors: list[np.ndarray], neighbours: int = 6,
