@@ -182,27 +182,28 @@ def short_trial_damage(trials, rng, last_start, blackout):
 
 def test_one_lds_shared_by_short_trials_recovers_it_and_fills_better_than_their_own():
     """24 trials of 30 frames drawn from one known LDS (30 coordinates), a fifth of their entries
-    missing and a black-out each: the shared model's EM never lowers the likelihood and
-    recovers the dynamics' spectrum; with the state dimension chosen from the data, as in a
-    repair, it fills about as well as the true model and better than each trial's own LDS,
-    which has 30 frames to learn from."""
+    missing and a black-out each: the shared model's EM never lowers the likelihood (with the
+    prior on C, the likelihood plus log p(C)) and recovers the dynamics' spectrum either way;
+    with the state dimension chosen from the data, as in a repair, it fills about as well as the
+    true model and better than each trial's own LDS, which has 30 frames to learn from."""
     rng = np.random.default_rng(3)
     truth, _ = known_lds(rng, T=2, D=30)
     trials = [draw(truth, 30, rng) for _ in range(24)]
     damaged = short_trial_damage(trials, rng, 17, 8)
-    known_k = lds.fill_shared(damaged, state_dim=4, max_iter=60, tol=1e-10, frame="lab")
-    trace = np.array(known_k[0].trace)
-    assert (np.diff(trace) >= -1e-7 * np.abs(trace[1:])).all() and trace[-1] > trace[0]
-    found = np.sort_complex(np.linalg.eigvals(known_k[0].params.A))
-    expected = np.sort_complex(np.linalg.eigvals(truth.A))
-    assert np.abs(found - expected).max() < 0.03, (found, expected)
+    for ridge in (0.0, lds.RIDGE):  # maximum likelihood, and with the prior on C (its objective)
+        known_k = lds.fill_shared(damaged, state_dim=4, max_iter=60, tol=1e-10, frame="lab", ridge=ridge)
+        trace = np.array(known_k[0].trace)
+        assert (np.diff(trace) >= -1e-7 * np.abs(trace[1:])).all() and trace[-1] > trace[0]
+        found = np.sort_complex(np.linalg.eigvals(known_k[0].params.A))
+        expected = np.sort_complex(np.linalg.eigvals(truth.A))
+        assert np.abs(found - expected).max() < 0.03, (ridge, found, expected)
 
     def err(fills):
         return np.sqrt(np.mean(np.concatenate([(f - Y)[np.isnan(d)] for f, Y, d in zip(fills, trials, damaged)]) ** 2))
     oracle = err([lds.predict(truth, lds.e_step(truth, np.nan_to_num(d), ~np.isnan(d)))[0] for d in damaged])
     own = err([f.values for f in lds.fill_trials(damaged, max_iter=60, tol=1e-10, frame="lab")])
     shared = err([f.values for f in lds.fill_shared(damaged, max_iter=60, tol=1e-10, frame="lab")])
-    assert shared < 1.1 * oracle and shared < 0.85 * own, (shared, oracle, own)  # 0.350, 0.354, 0.451 measured
+    assert shared < 1.1 * oracle and shared < 0.85 * own, (shared, oracle, own)  # 0.353, 0.354, 0.463 measured
 
 
 def test_groups_of_a_shared_fit_learn_their_own_dynamics_from_the_model_of_all():

@@ -28,7 +28,9 @@ that the K states miss changes slowly, so the residual at the gap's ends is brid
   fixed from the PCA start): the row's M step becomes a ridge solve, so EM maximises the
   log-likelihood plus log p(C) and that sum never decreases (a MAP EM; its trace). Not in DynaMMo:
   without it a row fitted where its coordinate is seen extrapolates wildly in long gaps (RIDGE's
-  comment). `fill_shared`, fitted on thousands of frames, keeps plain maximum likelihood.
+  comment). `fill_shared` has it too (since `local` 12: on development masks of the cut clips
+  and the gait archive, every marker damaged, `repair --cycles files` 26.5 -> 25.2 mm and
+  10.8 -> 10.6 mm).
 - State dimension K: by default the principal components of the (linearly bridged) trial that
   reach 99.5 % of its variance, at most 32 (`state_dim` fixes it); the dynamics A are learned.
 - Coordinates: by default in the body's frame (bodyframe.py: the trial's centre and heading
@@ -519,7 +521,7 @@ GROUP_ITER = 15
 
 def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = SHARED_ITER,
                 tol: float = 1e-6, frame: str = "body", checks: bool = False, meet_data: bool = False,
-                blackout_checks: bool = False, groups: list | None = None) -> list[TrialFit]:
+                blackout_checks: bool = False, groups: list | None = None, ridge: float = RIDGE) -> list[TrialFit]:
     """fill_trial for trials of one marker set that repeat one another (cut clips of movements,
     the trials of an archive): one model for all of them. Each trial in its own body frame, all
     about one centre and in one scale; EM learns the parameters from the trials cut into pieces
@@ -541,7 +543,8 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     what all the trials taught (the development mask of the 160 HDM05 clips, the LDS alone:
     33.3 mm with one model for all, 29.1 with each class's model fitted from scratch, and
     continued from the model of all 27.6, 26.3 and 25.7 mm after 3, 8 and 15 iterations, every
-    class gaining). The other trials keep the model of all."""
+    class gaining). The other trials keep the model of all. `ridge`: the prior on the rows of C
+    (RIDGE; 0: plain maximum likelihood), its lambda set from the pieces (initial)."""
     observed = np.concatenate([d[~np.isnan(d)] for d in datas])
     unit = float(np.std(observed)) if observed.size else 1.0
     prepared = [_Prepared(d, frame, 0, unit=unit or 1.0) for d in datas]
@@ -551,7 +554,7 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     scale = float(np.std(spread)) if spread.size else 1.0
     for t in prepared:
         t.standardise(centre, scale or 1.0)
-    shared, trace = _fit_pieces(_pieces(prepared), state_dim, max_iter, tol)
+    shared, trace = _fit_pieces(_pieces(prepared), state_dim, max_iter, tol, ridge=ridge)
     models = [(shared, trace)] * len(prepared)
     labels = list(groups) if groups is not None else [None] * len(prepared)
     for label in dict.fromkeys(g for g in labels if g is not None):
@@ -602,7 +605,7 @@ def _pieces(prepared: list["_Prepared"]) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _fit_pieces(pieces: tuple[np.ndarray, np.ndarray], state_dim: int | None, max_iter: int,
-                tol: float, start: LDSParams | None = None) -> tuple[LDSParams, list[float]]:
+                tol: float, start: LDSParams | None = None, ridge: float = 0.0) -> tuple[LDSParams, list[float]]:
     """EM of one model on the pieces [T, B, D] (independent sequences), from `start` or else
     from `initial` on the pieces end to end, until the log-likelihood's relative gain is below
     `tol`. The E steps run in batches of pieces whose chains fit LOCKSTEP_ELEMENTS; their
@@ -612,7 +615,8 @@ def _fit_pieces(pieces: tuple[np.ndarray, np.ndarray], state_dim: int | None, ma
     T, B, D = Y.shape
     floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
     params = start if start is not None else \
-        initial(Y.swapaxes(0, 1).reshape(T * B, D), seen.swapaxes(0, 1).reshape(T * B, D), state_dim, floor)
+        initial(Y.swapaxes(0, 1).reshape(T * B, D), seen.swapaxes(0, 1).reshape(T * B, D), state_dim, floor,
+                ridge)
     K = params.A.shape[0]
     width = max(1, LOCKSTEP_ELEMENTS // (T * K * K))
     batches = [(Y[:, a:a + width], seen[:, a:a + width], MaskGroups.of(seen[:, a:a + width]))

@@ -886,7 +886,8 @@ class Local(Method):
     # masks with every marker damaged 12-18 % lower RMSE: docs/results/heavy-damage); 12: black-out
     # frames do not count towards heavy damage (heavily_damaged): black-outs alone bring in no LDS; the
     # LDS of a trial of LONG_DYNAMICS_FRAMES or more runs 50 EM iterations, not 100, and every check's
-    # refit 20, not 30 (DYNAMICS_ITER)
+    # refit 20, not 30 (DYNAMICS_ITER); with --cycles, the LDS shared by the files has the prior on C too
+    # (lds.fill_shared's ridge)
     version = 12
     single_trial = True
     has_variance = True
