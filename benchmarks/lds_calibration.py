@@ -72,8 +72,7 @@ def one_mask(name: str, ratio: float, frac: float, unit: str, seed: int, refit_i
     err = (fit.values - truth)[removed]
     return {"z": np.abs(err) / np.sqrt(fit.variance[removed]), "black": black, "checks": kept["z"],
             "black_checks": kept["zb"], "rmse": float(np.sqrt(np.mean(err ** 2))),
-            "lds_folds": lds.FOLDS if (lds.blackout_blocks(~np.isnan(data)) >= 0).any()
-            else 1 if len(data) >= lds.LONG_TRIAL_FRAMES else lds.CALIBRATION_REFITS}
+            "lds_folds": lds.calibration_refits(~np.isnan(data))}
 
 
 def covered(masks: list[dict], q: float, qb: float, folds: int | None) -> float:

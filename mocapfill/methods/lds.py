@@ -775,6 +775,19 @@ REFIT_ITER = 30  # EM iterations of each check's refit (the full fit's: max_iter
 CALIBRATION_REFIT_ITER = 20
 
 
+def calibration_refits(seen: np.ndarray) -> int:
+    """How many check folds `--method lds` refits for a trial [T, D] (its checks only calibrate
+    the sd): two folds' refits calibrate it as four did on development masks (within 0.7 points
+    of +-2 sd coverage in every case), and one as two in a trial of LONG_TRIAL_FRAMES or more
+    (HDM_bd and HDM_mm: within 0.9 points; 85_02, 810 frames, up to 1.6; the 200-frame fixture of
+    test_lds 99.5 % against 98-99.4). Black-outs that get whole-frame checks (blackout_blocks: not
+    a single black frame) keep four, those checks being few (85_02: 81.3 % within +-2 sd with
+    one, 89.9 with two, 95.8 with four; docs/results/lds-calibration)."""
+    if (blackout_blocks(seen) >= 0).any():
+        return FOLDS
+    return 1 if len(seen) >= LONG_TRIAL_FRAMES else CALIBRATION_REFITS
+
+
 def typical_gap(seen: np.ndarray) -> int:
     """The length of the gap a typical missing value lies in (the length-weighted median over
     every coordinate's gaps), at least 10 and at most 240 frames: the size of fill_trial's check
@@ -857,21 +870,10 @@ class LDS(Method):
                 never += D
                 continue
             data = context.to_data(Y[n])
-            # the checks only calibrate the sd: two folds' refits calibrate it as four did on
-            # development masks (within 0.7 points of +-2 sd coverage in every case), and one as
-            # two on the long trials (HDM_bd and HDM_mm: within 0.9 points; 85_02, 810 frames, up
-            # to 1.6; the 200-frame fixture of test_lds 99.5 % against 98-99.4). Black-outs that
-            # get whole-frame checks (blackout_blocks: not a single black frame) keep four, those
-            # checks being few (85_02: 81.3 % within +-2 sd with one, 89.9 with two, 95.8 with
-            # four; docs/results/lds-calibration)
-            if (blackout_blocks(seen) >= 0).any():
-                refits = FOLDS
-            else:
-                refits = 1 if len(data) >= LONG_TRIAL_FRAMES else CALIBRATION_REFITS
             fit = fill_trial(data, self.state_dim or None, self.max_iter, self.tol,
                              self.frame if markers else "lab", self.chunk_frames, checks=self.calibrate,
-                             meet_data=True, blackout_checks=True, refits=refits, refit_iter=CALIBRATION_REFIT_ITER,
-                             ridge=self.ridge)
+                             meet_data=True, blackout_checks=True, refits=calibration_refits(seen),
+                             refit_iter=CALIBRATION_REFIT_ITER, ridge=self.ridge)
             never += int((seen.sum(axis=0) == 0).sum())
             mean[n] = context.from_data(fit.values)
             var[n] = fit.calibrated_variance(seen) / context.units_per_value ** 2
