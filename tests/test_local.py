@@ -511,3 +511,29 @@ def test_trials_filled_together_are_filled_as_alone():
         alone = method.fill_trial(X)
         assert np.array_equal(fill.values, alone.values, equal_nan=True)
         assert np.array_equal(fill.sd, alone.sd, equal_nan=True)
+
+
+def test_best_rotations_are_the_svd_kabsch_rotations_even_for_reflections_and_three_points():
+    """Horn's quaternion rotations (whole-array steps) against the SVD's, R = V diag(1, 1,
+    det(V U^T)) U^T: random H (half of them with det < 0, where the SVD's best orthogonal matrix
+    is a reflection), three-point clouds (H of rank 2) and nearly collinear ones (sigma_2 / sigma_1
+    from 1e-16 to 1e-2, where Horn's eigenvalue loses its digits and the SVD takes over: without
+    it they fell 1.5e-8 short), each a proper rotation whose tr(R H) is at least the SVD's."""
+    rng = np.random.default_rng(4)
+    template = rng.normal(size=(1000, 3, 3))
+    template -= template.mean(axis=1, keepdims=True)
+    moved = template @ Rotation.random(1000, random_state=5).as_matrix().transpose(0, 2, 1)
+    U, V = (np.linalg.qr(rng.normal(size=(5000, 3, 3)))[0] for _ in range(2))
+    sigma = np.c_[np.ones(5000), 10 ** rng.uniform(-16, -2, (5000, 2))]
+    cases = {"random": rng.normal(size=(2000, 3, 3)),
+             "three points": np.einsum("tki,tkj->tij", template, moved + 0.05 * rng.normal(size=moved.shape)),
+             "nearly collinear": U @ (sigma[:, :, None] * V)}
+    assert (np.linalg.det(cases["random"]) < 0).mean() > 0.4
+    for name, H in cases.items():
+        R, R_svd = L.best_rotations(H), L._svd_rotations(H)
+        assert np.allclose(np.einsum("tij,tjk->tik", R.transpose(0, 2, 1), R), np.eye(3), atol=1e-12), name
+        assert np.allclose(np.linalg.det(R), 1.0), name
+        score, score_svd = np.einsum("tij,tji->t", R, H), np.einsum("tij,tji->t", R_svd, H)  # tr(R H)
+        assert (score >= score_svd - 1e-11 * np.abs(H).sum(axis=(1, 2))).all(), name
+        if name != "nearly collinear":  # determined: the same rotation
+            assert np.abs(R - R_svd).max() < 1e-9, name

@@ -107,16 +107,100 @@ def kabsch_per_frame(template: np.ndarray, clouds: np.ndarray, weights: np.ndarr
     clouds[t] ~ c[t] + R[t] (template - c0[t]) over the points weighted in frame t."""
     w = weights / weights.sum(axis=1, keepdims=True)
     c0 = w @ template
-    a = template[None] - c0[:, None]
     x = np.where(w[..., None] > 0, clouds, 0.0)
     centre = np.einsum("tk,tkj->tj", w, x)
-    b = x - centre[:, None]
-    H = np.einsum("tk,tki,tkj->tij", w, a, b)
+    # H = sum_k w (template_k - c0)(x_k - c)^T = sum_k w template_k x_k^T - c0 c^T (the w sum to 1)
+    H = np.matmul((w[:, :, None] * template).transpose(0, 2, 1), x) - c0[:, :, None] * centre[:, None, :]
+    # sqrt(sum w |template - c0|^2 sum w |x - c|^2) >= tr(R H) for every rotation (Cauchy-Schwarz)
+    bound = np.sqrt((w @ (template ** 2).sum(axis=1) - (c0 ** 2).sum(axis=1))
+                    * (np.einsum("tk,tkj->t", w, x ** 2) - (centre ** 2).sum(axis=1)))
+    return best_rotations(H, bound), centre, c0
+
+
+# Horn's 4 x 4 matrix of the quaternion problem, N = sum_ij H_ij N_ij: _HORN[i, j] is N_ij
+_HORN = np.zeros((3, 3, 4, 4))
+for (_i, _j), _entries in {(0, 0): [(0, 0, 1), (1, 1, 1), (2, 2, -1), (3, 3, -1)],
+                           (1, 1): [(0, 0, 1), (1, 1, -1), (2, 2, 1), (3, 3, -1)],
+                           (2, 2): [(0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, 1)],
+                           (1, 2): [(0, 1, 1), (2, 3, 1)], (2, 1): [(0, 1, -1), (2, 3, 1)],
+                           (2, 0): [(0, 2, 1), (1, 3, 1)], (0, 2): [(0, 2, -1), (1, 3, 1)],
+                           (0, 1): [(0, 3, 1), (1, 2, 1)], (1, 0): [(0, 3, -1), (1, 2, 1)]}.items():
+    for _r, _c, _v in _entries:
+        _HORN[_i, _j, _r, _c] = _HORN[_i, _j, _c, _r] = _v
+_HORN = _HORN.reshape(9, 16)
+# the rows (and columns) of N other than each one: the 3 x 3 minors of its adjugate
+_OTHERS = np.array([[r for r in range(4) if r != j] for j in range(4)])
+_COFACTOR_SIGN = (-1.0) ** np.add.outer(np.arange(4), np.arange(4))
+# Horn's rotation is taken where the adjugate's norm over |N|^3 (the product of the largest
+# eigenvalue's gaps to the others, relatively) is above ROTATION_CONDITION and q is an eigenvector
+# to RESIDUAL; elsewhere the SVD's. Newton's steps: at most NEWTON_STEPS
+ROTATION_CONDITION, RESIDUAL = 1e-8, 1e-10
+NEWTON_STEPS = 30
+
+
+def best_rotations(H: np.ndarray, bound: np.ndarray | None = None) -> np.ndarray:
+    """The rotations R [T, 3, 3] maximising tr(R H[t]) (Kabsch: H = sum w a b^T, b ~ R a), by
+    Horn's unit quaternion (1987): the eigenvector of the largest eigenvalue of his symmetric
+    4 x 4 matrix N. That eigenvalue is the largest root of N's characteristic polynomial, reached
+    by Newton's method from above (from `bound`, an upper bound on max tr(R H), or |N|), which
+    then rises to it monotonically; the eigenvector is the largest column of adj(N - lambda I).
+    All in whole-array steps, where numpy's batched 3 x 3 SVD took 5.5 s of a 5000-frame heavy
+    repair; the same rotations to 1e-10 (a test), and the SVD itself where the rotation is
+    nearly undetermined (ROTATION_CONDITION, RESIDUAL)."""
+    T = len(H)
+    N = (H.reshape(T, 9) @ _HORN).reshape(T, 4, 4)
+    N2 = N @ N
+    p2 = np.trace(N2, axis1=1, axis2=2)               # N is traceless: the power sums give
+    e2 = -0.5 * p2                                   # det(N - lambda I) = l^4 + e2 l^2 - e3 l + e4
+    e3 = (N2 * N).sum(axis=(1, 2)) / 3.0
+    e4 = (0.5 * p2 ** 2 - (N2 * N2).sum(axis=(1, 2))) / 4.0
+    norm = np.sqrt(p2)                                # |N| >= its largest eigenvalue
+    lam = norm if bound is None else np.minimum(norm, np.maximum(bound, 0.0))
+    lam = lam.copy()
+    for _ in range(NEWTON_STEPS):  # Newton from above: a few steps from the Cauchy-Schwarz bound
+        l2 = lam * lam
+        slope = (4.0 * l2 + 2.0 * e2) * lam - e3
+        with np.errstate(divide="ignore", invalid="ignore"):
+            step = ((l2 + e2) * l2 - e3 * lam + e4) / slope
+        step[~(slope > 0) | ~np.isfinite(step)] = 0.0
+        lam -= step
+        if not (np.abs(step) > 1e-14 * norm).any():
+            break
+    M = N - lam[:, None, None] * np.eye(4)
+    minors = M[:, _OTHERS[:, None, :, None], _OTHERS[None, :, None, :]].reshape(T, 4, 4, 9)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = np.moveaxis(minors, 3, 0)
+    adjugate = _COFACTOR_SIGN * (m00 * (m11 * m22 - m12 * m21) - m01 * (m10 * m22 - m12 * m20)
+                                 + m02 * (m10 * m21 - m11 * m20))
+    sizes = (adjugate ** 2).sum(axis=2)
+    column = np.argmax(sizes, axis=1)
+    frames = np.arange(T)
+    q = adjugate[frames, column]
+    size = np.sqrt(sizes[frames, column])
+    q /= np.where(size > 0, size, 1.0)[:, None]
+    q0, q1, q2, q3 = q.T
+    R = np.empty((T, 3, 3))
+    R[:, 0, 0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3
+    R[:, 1, 1] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3
+    R[:, 2, 2] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3
+    R[:, 0, 1], R[:, 1, 0] = 2 * (q1 * q2 - q0 * q3), 2 * (q1 * q2 + q0 * q3)
+    R[:, 0, 2], R[:, 2, 0] = 2 * (q1 * q3 + q0 * q2), 2 * (q1 * q3 - q0 * q2)
+    R[:, 1, 2], R[:, 2, 1] = 2 * (q2 * q3 - q0 * q1), 2 * (q2 * q3 + q0 * q1)
+    # q an eigenvector to RESIDUAL x |N| (|N q - (q^T N q) q|): near a repeated eigenvalue (points
+    # nearly on a line) the power sums' polynomial, and so lam and the adjugate, lose their digits
+    Nq = np.einsum("tij,tj->ti", N, q)
+    residual = Nq - np.einsum("ti,ti->t", q, Nq)[:, None] * q
+    poor = ~(size > ROTATION_CONDITION * norm ** 3) | ~(np.sqrt((residual ** 2).sum(axis=1)) <= RESIDUAL * norm)
+    if poor.any():
+        R[poor] = _svd_rotations(H[poor])
+    return R
+
+
+def _svd_rotations(H: np.ndarray) -> np.ndarray:
+    """best_rotations by the SVD (Kabsch): R = V diag(1, 1, det(V U^T)) U^T."""
     U, _, Vt = np.linalg.svd(H)
-    flip = np.ones((len(clouds), 3))
+    flip = np.ones((len(H), 3))
     flip[:, 2] = np.sign(np.linalg.det(U @ Vt))  # a rotation, never a reflection
-    R = np.einsum("tji,tj,tkj->tik", Vt, flip, U)
-    return R, centre, c0
+    return np.einsum("tji,tj,tkj->tik", Vt, flip, U)
 
 
 def _bridge_fill(r: np.ndarray, s: int, e: int) -> np.ndarray | None:
