@@ -136,6 +136,9 @@ _COFACTOR_SIGN = (-1.0) ** np.add.outer(np.arange(4), np.arange(4))
 # to RESIDUAL; elsewhere the SVD's. Newton's steps: at most NEWTON_STEPS
 ROTATION_CONDITION, RESIDUAL = 1e-8, 1e-10
 NEWTON_STEPS = 30
+# Horn's whole-array steps cost about 1 ms a call whatever its frames: below this many the SVD is
+# faster (0.7 against 1.0 ms at 100 frames, 1.3 against 1.2 at 200; the gait archive's short trials)
+HORN_FRAMES = 150
 
 
 def best_rotations(H: np.ndarray, bound: np.ndarray | None = None) -> np.ndarray:
@@ -146,8 +149,10 @@ def best_rotations(H: np.ndarray, bound: np.ndarray | None = None) -> np.ndarray
     then rises to it monotonically; the eigenvector is the largest column of adj(N - lambda I).
     All in whole-array steps, where numpy's batched 3 x 3 SVD took 5.5 s of a 5000-frame heavy
     repair; the same rotations to 1e-10 (a test), and the SVD itself where the rotation is
-    nearly undetermined (ROTATION_CONDITION, RESIDUAL)."""
+    nearly undetermined (ROTATION_CONDITION, RESIDUAL) and for fewer than HORN_FRAMES frames."""
     T = len(H)
+    if T < HORN_FRAMES:
+        return _svd_rotations(H)
     N = (H.reshape(T, 9) @ _HORN).reshape(T, 4, 4)
     N2 = N @ N
     p2 = np.trace(N2, axis1=1, axis2=2)               # N is traceless: the power sums give
