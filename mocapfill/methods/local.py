@@ -976,8 +976,9 @@ class Local(Method):
     # frames do not count towards heavy damage (heavily_damaged): black-outs alone bring in no LDS; the
     # LDS of a trial of LONG_DYNAMICS_FRAMES or more runs 50 EM iterations, not 100, and every check's
     # refit 20, not 30 (DYNAMICS_ITER); with --cycles, the LDS shared by the files has the prior on C too
-    # (lds.fill_shared's ridge)
-    version = 12
+    # (lds.fill_shared's ridge); 13: that LDS of a long trial runs 20 EM iterations, not 50; the rigid
+    # groups' rotations by Horn's quaternion (best_rotations; the fills within 0.05 mm)
+    version = 13
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
@@ -1104,9 +1105,12 @@ HEAVY_MISSING = 0.2
 # or more], each check's refit DYNAMICS_REFIT_ITER. On development masks with every marker damaged
 # (seed 5, ratios 0.3 and 0.5) 50 and 20 iterations gave the RMSE of 100 and 30 on HDM_bd (6.3
 # and 10.9 mm either way) and HDM_mm (9.0 against 9.3, 14.1 either way) at 0.6-0.7 x the time; on
-# 85_02 (810 frames) the fit's 50 cost 6 % (68.4 against 64.7 mm at ratio 0.5), the refits' 20 nothing
+# 85_02 (810 frames) the fit's 50 cost 6 % (68.4 against 64.7 mm at ratio 0.5), the refits' 20 nothing.
+# `local` 13: in a long trial the fit's 20 iterations were level with its 50 on those masks (HDM_bd
+# 10.8 and 6.4 mm, HDM_mm 13.8 and 8.9, against 10.9, 6.3, 14.1 and 9.0; 30 gave 10.8, 6.4, 13.9 and
+# 9.0), 100 of the 130 E steps of the trial; the refits' 10 were not (11.4, 6.4, 14.9 and 8.2)
 LONG_DYNAMICS_FRAMES = 1000
-DYNAMICS_ITER = {False: 100, True: 50}
+DYNAMICS_ITER = {False: 100, True: 20}
 DYNAMICS_REFIT_ITER = 20
 
 
