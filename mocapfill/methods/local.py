@@ -160,8 +160,7 @@ def best_rotations(H: np.ndarray, bound: np.ndarray | None = None) -> np.ndarray
     e3 = (N2 * N).sum(axis=(1, 2)) / 3.0
     e4 = (0.5 * p2 ** 2 - (N2 * N2).sum(axis=(1, 2))) / 4.0
     norm = np.sqrt(p2)                                # |N| >= its largest eigenvalue
-    lam = norm if bound is None else np.minimum(norm, np.maximum(bound, 0.0))
-    lam = lam.copy()
+    lam = norm.copy() if bound is None else np.minimum(norm, np.maximum(bound, 0.0))
     for _ in range(NEWTON_STEPS):  # Newton from above: a few steps from the Cauchy-Schwarz bound
         l2 = lam * lam
         slope = (4.0 * l2 + 2.0 * e2) * lam - e3
