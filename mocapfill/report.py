@@ -329,18 +329,31 @@ def provenance(method_names: list[str] | None = None) -> list[str]:
         commit += "+changes" if dirty else ""
     except (OSError, subprocess.SubprocessError):
         commit = "unknown"
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as handle:
-            cpu = next((line.split(":", 1)[1].strip() for line in handle if line.startswith("model name")), cpu)
-    except OSError:
-        pass
+    cpu = _cpu(platform.processor() or platform.machine())
     names = method_names if method_names is not None else methods.names()
     versions = ", ".join(f"{n} {methods.get(n).version}" for n in names) or "none (no method is fitted)"
     return [f"- mocapfill {__version__}, commit {commit}",
             f"- method versions: {versions}",
             f"- machine: {cpu}, {os.cpu_count()} cores; Python {platform.python_version()}",
             f"- date: {datetime.date.today().isoformat()}"]
+
+
+def _cpu(fallback: str, cpuinfo: str = "/proc/cpuinfo") -> str:
+    """The processor as /proc/cpuinfo names it, with its family, model and widest vector unit:
+    the VMs this project runs on all say "AMD EPYC", and one of them did the same floating-point
+    work 3 x faster than another (docs/results/repair-speed)."""
+    try:
+        with open(cpuinfo) as handle:
+            fields = dict(line.split(":", 1) for line in handle.read().split("\n\n")[0].splitlines() if ":" in line)
+    except OSError:
+        return fallback
+    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    flags = fields.get("flags", "").split()
+    vector = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2")) if flag in flags), None)
+    details = [f"family {fields['cpu family']} model {fields['model']}"] if "cpu family" in fields and "model" in fields else []
+    details += [vector] if vector else []
+    name = fields.get("model name", fallback)
+    return f"{name} ({', '.join(details)})" if details else name
 
 
 def write_result(out_dir, title: str, script: str, argv: list[str], made_by: list[str], body: list[str]) -> None:

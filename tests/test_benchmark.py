@@ -227,3 +227,14 @@ def test_the_gradient_baselines_say_whether_they_converged(name, loose):
     assert capped.info["iterations"] == 2 and capped.info["converged"] is False
     free = methods.get(name)(max_iter=1000, **loose).fit(Y, np.random.default_rng(0))
     assert free.info["iterations"] < 1000 and free.info["converged"] is True
+
+
+def test_provenance_names_the_processor_by_family_model_and_vector_unit(tmp_path):
+    # two VMs that both say "AMD EPYC" ran the same benchmark 3 x apart: the summary must tell them apart
+    info = tmp_path / "cpuinfo"
+    info.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\n"
+                    "model name\t: AMD EPYC\nflags\t\t: fpu sse2 avx2 avx512f\n\nprocessor\t: 1\ncpu family\t: 9\n")
+    assert report._cpu("x86_64", str(info)) == "AMD EPYC (family 26 model 2, AVX-512)"
+    info.write_text("model name\t: Some CPU\nflags\t\t: fpu sse2 avx2\n")
+    assert report._cpu("x86_64", str(info)) == "Some CPU (AVX2)"
+    assert report._cpu("x86_64", str(tmp_path / "missing")) == "x86_64"

@@ -434,6 +434,58 @@ def test_black_out_checks_hide_whole_frames_like_the_black_outs():
     assert np.mean(lds.blackout_blocks(seen) >= 0) <= lds.BLACKOUT_SHARE
 
 
+def test_excursions_are_the_distance_moved_at_the_speed_around_the_run():
+    T = 60
+    data = np.zeros((T, 6))
+    data[:, 0] = 2.0 * np.arange(T)  # one coordinate of six moves 2 units a frame
+    data[:, 3] = np.where(np.arange(T) < 30, 0.0, 1.0 * np.arange(T))  # another from frame 30 on, 1 a frame
+    hidden = np.zeros(T, dtype=bool)
+    hidden[10:15] = hidden[40:48] = True
+    u = lds.excursions(data, [(10, 15), (40, 48)], hidden)
+    assert np.allclose(u, [5 * np.sqrt(4 / 6), 8 * np.sqrt(5 / 6)])
+    hidden[:] = True  # no observed step around a run: no excursion
+    assert np.isnan(lds.excursions(data, [(10, 15)], hidden)).all()
+
+
+def test_the_black_out_sd_grows_with_the_excursion_law_its_checks_follow():
+    """Check blocks whose error / sd grows as excursion^0.8 give the power 0.8 back, the factor of
+    each check entry, and a black-out's sd factor in a frame: (u / u0)^0.8, u0 the checks' median."""
+    from types import SimpleNamespace
+    rng = np.random.default_rng(3)
+    T, D = 600, 6
+    speed = np.repeat(rng.uniform(0.5, 4.0, T // 50), 50)  # the body's speed changes every 50 frames
+    data = np.cumsum(speed[:, None] * np.ones((T, D)), axis=0)  # every coordinate steps `speed` a frame
+    check = np.zeros(T, dtype=bool)
+    blocks = [(20 + 50 * k, 20 + 50 * k + (10 if k % 2 else 25)) for k in range(T // 50 - 1)]
+    for a, b in blocks:
+        check[a:b] = True
+    u = lds.excursions(data, blocks, check)
+    assert np.allclose(u, [(b - a) * speed[a] for a, b in blocks])
+    sd = 2.0
+    folds = []
+    for f in range(2):
+        hide = np.zeros((T, D), dtype=bool)
+        guess = data.copy()
+        for k, (a, b) in enumerate(blocks):
+            if k % 2 == f:
+                hide[a:b] = True
+                signs = np.where(rng.random((b - a, D)) < 0.5, -1.0, 1.0)
+                guess[a:b] += signs * sd * 0.1 * u[k] ** 0.8  # |error| / sd exactly 0.1 u^0.8
+        folds.append((hide, (guess, np.full((T, D), sd ** 2))))
+    trial = SimpleNamespace(data=data, seen=np.ones((T, D), dtype=bool))
+    power, reference, factors = lds._excursion_law(trial, folds, check)
+    assert power == pytest.approx(0.8) and reference == pytest.approx(np.median(u))
+    for (hide, (guess, var)), factor in zip(folds, factors):
+        z = ((guess - data) / np.sqrt(var))[hide]
+        assert np.allclose(np.abs(z) / factor, 0.1 * reference ** 0.8)  # one |z| once shaped
+    seen = np.ones((T, D), dtype=bool)
+    seen[120:140] = seen[420:440] = False  # two black-outs, each within one speed
+    shape = lds.blackout_shape(np.where(seen, data, np.nan), seen, power, reference)
+    expected = [(20 * speed[a] / reference) ** 0.8 for a in (120, 420)]
+    assert np.allclose([shape[120], shape[139], shape[420], shape[439]], np.repeat(expected, 2))
+    assert (shape[~(~seen).any(axis=1)] == 1).all()
+
+
 def test_the_fill_and_its_validation_fit_side_by_side_write_the_same_bytes(tmp_path, monkeypatch):
     """A costly fit (Method.costly: lds) runs beside its --validate fit in two processes when the
     task has the machine's cores (repair._side_by_side): the files written are those of one after

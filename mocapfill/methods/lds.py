@@ -422,11 +422,14 @@ class TrialFit:
     checks: np.ndarray | None = None  # [T, D] cross-fitted predictions of the observed entries (fill_trial)
     sd_scale: float = 1.0             # with checks: the factor that calibrates the sd on them (fill_trial)
     blackout_sd_scale: float = 1.0    # the same in black-outs, frames where nothing is seen (_calibrate)
+    blackout_shape: np.ndarray | None = None  # [T] a black-out frame's own factor on top of it (blackout_shape)
 
     def calibrated_variance(self, seen: np.ndarray) -> np.ndarray:
-        """The variance times the squared scale: the black-out one in frames where nothing is seen."""
+        """The variance times the squared scale: the black-out one, times the black-out's own
+        factor, in frames where nothing is seen."""
         black = ~seen.any(axis=1, keepdims=True)
-        return self.variance * np.where(black, self.blackout_sd_scale, self.sd_scale) ** 2
+        shape = np.ones(len(seen)) if self.blackout_shape is None else self.blackout_shape
+        return self.variance * np.where(black, self.blackout_sd_scale * shape[:, None], self.sd_scale) ** 2
 
 
 def fill_trial(data: np.ndarray, state_dim: int | None = None, max_iter: int = 100, tol: float = 1e-6,
@@ -715,10 +718,22 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list, check_blackouts: np
     # (docs/results/lds-calibration: the median left 85_02's +-2 sd at 82-83 %, the real gaps'
     # errors being heavier-tailed than the checks'; the 95 % quantile overshot)
     fit.sd_scale = _scale(z_scores, SD_QUANTILE)
-    # in a black-out the errors are heavier-tailed still (with the checks' median, +-2 sd held
-    # 78-89 % of the true values): there the scale matches the 95 % quantile of the black-out
-    # checks' |z| to a normal's, the level of the +-2 sd band itself
-    fit.blackout_sd_scale = _scale(z_blackouts, BLACKOUT_QUANTILE) if check_blackouts.any() else fit.sd_scale
+    if not check_blackouts.any():
+        fit.blackout_sd_scale = fit.sd_scale
+        return
+    # in a black-out the model's sd hardly depends on how far the body moves through it, while
+    # its errors grow with that (on HDM_mm, development masks: error / sd from 0.05 in slow or
+    # short black-outs to 6 in fast long ones; +-2 sd held 99 % of the slowest quarter's true
+    # values and 77-82 % of the fastest's): the sd there gets a factor (excursion / reference)^p
+    # fitted on the black-out checks (_excursion_law)
+    power, reference, check_factor = _excursion_law(trial, folds, check_blackouts)
+    z_blackouts = [z / factor for z, factor in zip(z_blackouts, check_factor)]
+    # ... and the scale matches the 95 % quantile of the checks' |z| so shaped to a normal's, the
+    # level of the +-2 sd band itself (with the median, +-2 sd held 78-89 % of the true values),
+    # below 1 too: the shape already departs from the model's own sd (held at 1 or more, HDM_bd's
+    # +-2 sd held up to 99.2 % on development masks; docs/results/lds-coverage)
+    fit.blackout_sd_scale = _scale(z_blackouts, BLACKOUT_QUANTILE, floor=0.0)
+    fit.blackout_shape = blackout_shape(data, seen, power, reference)
 
 
 def check_z_scores(trial: _Prepared, folds: list, check_blackouts: np.ndarray) -> tuple[list, list]:
@@ -739,18 +754,79 @@ def check_z_scores(trial: _Prepared, folds: list, check_blackouts: np.ndarray) -
     return z_scores, z_blackouts
 
 
-def _scale(z_scores: list[np.ndarray], quantile: float) -> float:
-    """The factor (at least 1) that brings the |z| quantile of the checks to a normal's."""
+def excursions(data: np.ndarray, runs: list[tuple[int, int]], hidden: np.ndarray) -> np.ndarray:
+    """Per run [a, b) of frames, how far the body moves through it at the speed it has around it:
+    the run's length times the root mean square frame-to-frame step of every coordinate over up
+    to EDGE_STEPS steps on each side between frames outside `hidden` [T] (NaN: no such step)."""
+    T = len(data)
+    step = np.diff(data, axis=0)  # NaN where either frame has the coordinate missing
+    usable = ~hidden[:-1] & ~hidden[1:]
+    out = np.full(len(runs), np.nan)
+    for k, (a, b) in enumerate(runs):
+        near = [i for i in (*range(a - EDGE_STEPS - 1, a - 1), *range(b, b + EDGE_STEPS)) if 0 <= i < T - 1 and usable[i]]
+        steps = step[near]
+        if np.isfinite(steps).any():
+            out[k] = (b - a) * float(np.sqrt(np.nanmean(steps ** 2)))
+    return out
+
+
+def _excursion_law(trial: "_Prepared", folds: list, check_blackouts: np.ndarray):
+    """The power p and reference u0 of the black-out sd's factor (u / u0)^p, u a black-out's
+    excursion (excursions), fitted on the black-out checks: least squares of log(RMS error / RMS
+    sd) per check block on log u, p within [0, MAX_EXCURSION_POWER] (0 with fewer than
+    MIN_EXCURSION_BLOCKS blocks), u0 their median u. And per fold the factor of each of its
+    check entries (those check_z_scores gives, in its order)."""
+    data, seen = trial.data, trial.seen
+    hidden = check_blackouts | ~seen.any(axis=1)
+    blocks = runs_of_true(check_blackouts)
+    u = excursions(data, blocks, hidden)
+    ratio = np.full(len(blocks), np.nan)
+    for k, (a, b) in enumerate(blocks):
+        mine = [(guess, guess_var) for hide, (guess, guess_var) in folds if hide[a].all()]
+        if not mine:  # a fold not refitted (fill_trial's refits): no checks there
+            continue
+        (guess, guess_var), m = mine[0], seen[a:b]
+        if m.any():
+            ratio[k] = np.sqrt(np.mean((guess - data)[a:b][m] ** 2) / np.mean(guess_var[a:b][m]))
+    ok = np.isfinite(u) & (u > 0) & np.isfinite(ratio) & (ratio > 0)
+    power, reference = 0.0, float(np.median(u[ok])) if ok.any() else 1.0
+    if ok.sum() >= MIN_EXCURSION_BLOCKS and np.ptp(np.log(u[ok])) > 0:
+        power = float(np.clip(np.polyfit(np.log(u[ok]), np.log(ratio[ok]), 1)[0], 0.0, MAX_EXCURSION_POWER))
+    frame_u = np.full(len(data), reference)
+    for k, (a, b) in enumerate(blocks):
+        if ok[k]:
+            frame_u[a:b] = u[k]
+    factors = []
+    for hide, _ in folds:
+        entries = hide & seen & check_blackouts[:, None]
+        factors.append(np.broadcast_to((frame_u[:, None] / reference) ** power, data.shape)[entries])
+    return power, reference, factors
+
+
+def blackout_shape(data: np.ndarray, seen: np.ndarray, power: float, reference: float) -> np.ndarray:
+    """[T] the factor (u / reference)^power of every frame of a black-out (1 elsewhere), u the
+    black-out's excursion (excursions; the reference where it has none)."""
+    black = ~seen.any(axis=1)
+    shape = np.ones(len(data))
+    runs = runs_of_true(black)
+    for (a, b), u in zip(runs, excursions(data, runs, black)):
+        shape[a:b] = ((u if np.isfinite(u) and u > 0 else reference) / reference) ** power
+    return shape
+
+
+def _scale(z_scores: list[np.ndarray], quantile: float, floor: float = 1.0) -> float:
+    """The factor (at least `floor`) that brings the |z| quantile of the checks to a normal's."""
     z = np.abs(np.concatenate(z_scores))
     z = z[np.isfinite(z)]
-    return max(1.0, float(np.quantile(z, quantile)) / ndtri(0.5 + quantile / 2)) if z.size else 1.0
+    return max(floor, float(np.quantile(z, quantile)) / ndtri(0.5 + quantile / 2)) if z.size else 1.0
 
 
 def blackout_blocks(seen: np.ndarray) -> np.ndarray:
     """[T] the check fold of each frame hidden whole, like a black-out (-1: none): when the trial
     has black-outs (frames where nothing is seen), blocks of their typical length, as many as
     cover the share of the trial they cover (at most BLACKOUT_SHARE), spread evenly and dealt to
-    the FOLDS folds in turn."""
+    the FOLDS folds in turn. (Blocks of the black-outs' own lengths in turn, tried with lds 12's
+    excursion law on development masks, made 85_02's +-2 sd coverage swing more: 84-100 %.)"""
     T = len(seen)
     black = ~seen.any(axis=1)
     out = np.full(T, -1)
@@ -767,6 +843,9 @@ FOLDS = 4        # each check hides a quarter of the observed entries, in gap-si
 BLACKOUT_SHARE = 0.25    # the black-out checks hide at most this share of the frames (blackout_blocks)
 SD_QUANTILE = 0.9  # the quantile of the checks' |z| that calibrates the sd outside black-outs
 BLACKOUT_QUANTILE = 0.95  # the quantile of their |z| that calibrates the sd in black-outs
+EDGE_STEPS = 3            # frame steps on each side of a black-out that give its speed (excursions)
+MIN_EXCURSION_BLOCKS = 4  # black-out checks needed to fit the power of the excursion law
+MAX_EXCURSION_POWER = 2.0
 CALIBRATION_REFITS = 2    # folds refitted when the checks only calibrate the sd (LDS; all with black-outs)
 LONG_TRIAL_FRAMES = 1000  # ... one in a trial of at least this many frames, whose one fold has checks enough
 REFIT_ITER = 30  # EM iterations of each check's refit (the full fit's: max_iter)
@@ -819,8 +898,10 @@ class LDS(Method):
     # cases, 11 % worse on HDM_bd with every marker damaged), and one fold's refit calibrates the sd
     # outside black-outs in a trial of LONG_TRIAL_FRAMES or more, not two (docs/results/lds-calibration);
     # 10: a prior on the rows of C (RIDGE, MAP EM; docs/results/lds-ridge); 11: the sd calibrated on the
-    # 90 % quantile of the checks' |z| (SD_QUANTILE), not their median (the fills are unchanged)
-    version = 11
+    # 90 % quantile of the checks' |z| (SD_QUANTILE), not their median (the fills are unchanged);
+    # 12: in a black-out the sd grows with how far the body moves through it (_excursion_law;
+    # the fills are unchanged)
+    version = 12
     single_trial = True
     independent_sequences = True
     has_variance = True
