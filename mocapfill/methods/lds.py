@@ -278,18 +278,20 @@ def _sym(M):
     return 0.5 * (M + M.T)
 
 
-def initial(Y: np.ndarray, seen: np.ndarray, K: int | None, floor: float, ridge: float = 0.0) -> LDSParams:
+def initial(Y: np.ndarray, seen: np.ndarray, K: int | None, floor: float, ridge: float = 0.0,
+            cap: int = MAX_STATE_DIM) -> LDSParams:
     """A start from the PCA of the trial with its gaps bridged by straight lines: C the leading
     axes, the states their scores, A and Q by least squares on the scores, r the residual.
     `ridge` sets the prior on the rows of C (RIDGE): lambda = ridge x T x the scores' mean square,
-    fixed for the whole EM, so that the prior weighs as ridge x T frames would."""
+    fixed for the whole EM, so that the prior weighs as ridge x T frames would. K, unless given:
+    the components that reach 99.5 % of the variance, at most `cap`."""
     T, D = Y.shape
     Z = bridged(Y, seen)
     mu = Z.mean(axis=0)
     U, s, Vt = np.linalg.svd(Z - mu, full_matrices=False)
     if K is None:
         share = np.cumsum(s ** 2) / max((s ** 2).sum(), 1e-300)
-        K = int(min(np.searchsorted(share, 0.995) + 1, MAX_STATE_DIM, D, max(T - 1, 1)))
+        K = int(min(np.searchsorted(share, 0.995) + 1, cap, D, max(T - 1, 1)))
     K = max(1, min(K, len(s)))
     C = Vt[:K].T
     x = (Z - mu) @ C
@@ -520,6 +522,13 @@ SHARED_PIECE = 120
 SHARED_FRAMES = 24_000
 SHARED_ITER = 20
 GROUP_ITER = 15
+# the shared model's state dimension is at most this (initial's cap; MAX_STATE_DIM for one
+# trial's): learning from thousands of frames of many trials it carries more states than one
+# trial's. On development masks (seed 5, every marker losing half its frames), `local --cycles`
+# on the 160 cut clips: 25.2 mm at 32, 23.0 at 48, 21.0 at 64 (and with no cap, where 99.5 % of
+# the variance took 62); on the gait archive 10.6, 10.0, 10.0 and 10.3 at 96 (seed 6: 11.2,
+# 10.7, 10.6)
+SHARED_MAX_STATE_DIM = 64
 
 
 def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = SHARED_ITER,
@@ -619,7 +628,7 @@ def _fit_pieces(pieces: tuple[np.ndarray, np.ndarray], state_dim: int | None, ma
     floor = NOISE_FLOOR * max(float(np.var(Y[seen])) if seen.any() else 1.0, 1e-300)
     params = start if start is not None else \
         initial(Y.swapaxes(0, 1).reshape(T * B, D), seen.swapaxes(0, 1).reshape(T * B, D), state_dim, floor,
-                ridge)
+                ridge, SHARED_MAX_STATE_DIM)
     K = params.A.shape[0]
     width = max(1, LOCKSTEP_ELEMENTS // (T * K * K))
     batches = [(Y[:, a:a + width], seen[:, a:a + width], MaskGroups.of(seen[:, a:a + width]))

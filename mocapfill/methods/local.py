@@ -976,8 +976,9 @@ class Local(Method):
     # LDS of a trial of LONG_DYNAMICS_FRAMES or more runs 50 EM iterations, not 100, and every check's
     # refit 20, not 30 (DYNAMICS_ITER); with --cycles, the LDS shared by the files has the prior on C too
     # (lds.fill_shared's ridge); 13: that LDS of a long trial runs 20 EM iterations, not 50; the rigid
-    # groups' rotations by Horn's quaternion (best_rotations; the fills within 0.05 mm)
-    version = 13
+    # groups' rotations by Horn's quaternion (best_rotations; the fills within 0.05 mm); 14: with
+    # --cycles, the LDS shared by the files has up to 64 states, not 32 (lds.SHARED_MAX_STATE_DIM)
+    version = 14
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
@@ -1033,9 +1034,12 @@ class Local(Method):
         return self.dynamics == "on" or (heavily_damaged(X) if heavy is None else heavy)
 
     def fit_memory(self, values):
-        from .lds import chain_memory
-        return super().fit_memory(values) + sum(chain_memory(len(v), v.shape[1]) for v in values
-                                                if self._wants_dynamics(v))
+        from .lds import SHARED_MAX_STATE_DIM, chain_memory
+        wanted = [v for v in values if self._wants_dynamics(v)]
+        # each trial's own LDS, or (with --cycles) one shared model, larger, smoothing them one by one
+        own = sum(chain_memory(len(v), v.shape[1]) for v in wanted)
+        shared = max((chain_memory(len(v), v.shape[1], SHARED_MAX_STATE_DIM) for v in wanted), default=0)
+        return super().fit_memory(values) + max(own, shared)
 
     def costly(self, values):
         # the neighbour-based fill takes seconds; under heavy damage the trial's LDS, minutes
