@@ -155,6 +155,13 @@ def test_a_hyper_parameter_round_that_lowers_the_bound_is_undone(name):
     trace = np.array(forced.trace)
     assert forced.info["hyper_rounds_undone"] >= 1
     assert np.diff(trace).min() > -1e-8 * np.abs(trace).max()
+    if name == "mgpds":
+        # in the GPDS prior the forcing leaves K_MM ~ 1e5 x ones + 1e-6 I (condition 5e11), where
+        # the bound means nothing: on one VM round-off read it as higher, the round was kept and
+        # the bound then fell by 4e3. Undone whatever the bound reads
+        rises = iter(range(10 ** 6))
+        model.bound = lambda s: float(next(rises))
+        assert model.fit(Y, np.random.default_rng(0)).info["hyper_rounds_undone"] >= 1
 
 
 def test_bound_never_decreases_on_real_data():

@@ -46,6 +46,7 @@ from .packed import (
 )
 
 JITTER = 1e-6
+MAX_KMM_CONDITION = 1e10  # a hyper-parameter round leaving a K_MM worse conditioned is undone (_hyper_round)
 AUTO_INDUCING_MAX, AUTO_FRAMES_PER_INDUCING = 20, 3.5  # n_inducing="auto" (_inducing_count)
 LOG_BOX = 12.0  # hyper-parameters stay within e^-12..e^12 (the normalised data are O(1))
 # stop="heldout" (_fit): a validation fit without a tenth of the observed (frame, marker) cells,
@@ -654,13 +655,28 @@ class GPFactorModel(Method):
         self._update_u(s)
         self._update_precisions(s)
         after = self.bound(s)
-        if np.isfinite(after) and after >= before - 1e-9 * abs(before):
+        # ... and when a factor's K_MM came out so ill-conditioned that the bound computed there
+        # means nothing: the forced extreme of test_mgpds (K_MM ~ 1e5 x ones + 1e-6 I) read as
+        # higher on a Zen 5 VM with AVX-512 and was kept, after which the bound fell by 4e3 nats
+        if np.isfinite(after) and after >= before - 1e-9 * abs(before) and self._well_conditioned(s):
             return after
         for prior, theta in zip(s.priors, thetas):
             prior.set(theta)
         vars(s).update(saved)
         s.hyper_rounds_undone += 1
         return before
+
+    @staticmethod
+    def _well_conditioned(s) -> bool:
+        """Every factor's K_MM (the fourth of its statistics, where its prior has one) has a
+        condition number within MAX_KMM_CONDITION. A fitted prior stays far inside it: with the
+        jitter of 1e-6 and kernel variances near 1, cond(K_MM) <= M / 1e-6."""
+        for stats in s.stats:
+            Kmm = stats[3] if len(stats) > 3 else None
+            if isinstance(Kmm, np.ndarray) and Kmm.ndim == 2 and Kmm.shape[0] == Kmm.shape[1] and len(Kmm) > 1:
+                if not np.linalg.cond(Kmm) <= MAX_KMM_CONDITION:
+                    return False
+        return True
 
     # ---- the bound: likelihood + loadings part + factors part + beta
     def bound(self, s) -> float:
@@ -823,8 +839,9 @@ class VBMC(GPFactorModel):
 
 
 class MultiGPDS(GPFactorModel):
-    version = 5  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
-    # 4: q(u) and eq. 6.44 whitened (whiten); 5: stop="heldout"
+    version = 6  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
+    # 4: q(u) and eq. 6.44 whitened (whiten); 5: stop="heldout"; 6: a round that leaves a K_MM
+    # conditioned worse than MAX_KMM_CONDITION is undone too (fits of the cut clips reach 7e6)
     name = "mgpds"
     summary = "Multi-GPDS: shared dictionary of GPDS factors, variational Bayes (thesis ch. 6)"
     reference = "thesis section 6.2"
@@ -832,8 +849,9 @@ class MultiGPDS(GPFactorModel):
 
 
 class MultiGP(GPFactorModel):
-    version = 5  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
-    # 4: q(u) and eq. 6.44 whitened (whiten); 5: stop="heldout"
+    version = 6  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
+    # 4: q(u) and eq. 6.44 whitened (whiten); 5: stop="heldout"; 6: a round that leaves a K_MM
+    # conditioned worse than MAX_KMM_CONDITION is undone too (fits of the cut clips reach 7e6)
     name = "multigp"
     summary = "Multi-GP: the Multi-GPDS with plain GP priors in time on the factors"
     reference = "thesis section 6.3.1.1"

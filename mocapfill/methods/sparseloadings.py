@@ -50,8 +50,9 @@ class SpikeSlabGP(GPFactorModel):
     summary = "SS-GP: spike-and-slab loadings, GP factors in time (Titsias & Lazaro-Gredilla 2011)"
     reference = "Titsias & Lazaro-Gredilla, NIPS 2011; thesis section 6.3.1.1"
     prior_class = TimeGPPrior
-    version = 6  # 2: the warm-up of the gates; 3: a hyper-parameter round that lowers the bound is undone;
-    # 4: M "auto", 300 iterations; 5: q(u) and eq. 6.44 whitened (gpfactor.whiten); 6: stop="heldout"
+    version = 7  # 2: the warm-up of the gates; 3: a hyper-parameter round that lowers the bound is undone;
+    # 4: M "auto", 300 iterations; 5: q(u) and eq. 6.44 whitened (gpfactor.whiten); 6: stop="heldout";
+    # 7: a round that leaves an ill-conditioned K_MM is undone too (gpfactor.MAX_KMM_CONDITION)
 
     def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", max_iter: int = 300, tol: float = 1e-5,
                  n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
