@@ -133,8 +133,11 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
     file's cycles (--cycles) and `movements` the class of each file's cycles (a cut table's)."""
     paths = [r.input for r in results]
     recordings = [formats.read(p, rate=options.rate, units=options.units) for p in paths]
+    # a single-trial method with --cycles groups files by their labelled markers (cycle_groups):
+    # the group is fitted on the markers all its files have, and each file's extra points after
+    extras_after = spans is not None and not options.common_markers and methods.get(options.method).single_trial
     if len(recordings) > 1 or options.common_markers:
-        matched = pipeline.match_markers(recordings, common=options.common_markers)
+        matched = pipeline.match_markers(recordings, common=options.common_markers or extras_after)
         # a file whose markers were put in the group's order (or cut to the shared ones) is
         # still written whole, in its own order
         recordings = [sub if sub is full else _restricted(full, sub) for full, sub in zip(recordings, matched)]
@@ -143,6 +146,12 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
     name = Path(paths[0]).name + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
     with progress.stage(name):
         filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans, classes)
+    if extras_after:
+        for k, r in enumerate(recordings):
+            if r.subset_of is not None and len(r.subset_of.names) > len(r.names):
+                recordings[k], filled_values[k], sd = _fill_extras(r, filled_values[k], sds and sds[k], options, seed)
+                if sds is not None:
+                    sds[k] = sd
     out = []
     for k, (p, r, values) in enumerate(zip(paths, recordings, filled_values)):
         result = dataclasses.replace(results[k], validation=checks[k])
@@ -177,6 +186,24 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
             _deliver(r, values, targets[p], sides, result, (stamps or {}).get(p))
         out.append(result)
     return out
+
+
+def _fill_extras(subset: Recording, values: np.ndarray, sd, options: "RepairOptions", seed: int):
+    """The file whole (its recording, values and sd) after a group fit of only the markers the
+    group's files share (`subset`, _restricted): its other points (an unlabelled trajectory of
+    one trial, say) filled by the method on the file alone, which sees the group's fills as data."""
+    full, merged = _whole(subset, values)
+    method = methods.get(options.method).from_params(dict(options.params))
+    alone = pipeline.complete([full], [merged], method, np.random.default_rng(seed), pipeline.Processing())
+    index = {n: i for i, n in enumerate(full.names)}
+    cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in subset.names])
+    out = alone.values[0]
+    out[:, cols] = merged[:, cols]  # the group's fills stay as they are
+    if sd is None or alone.sd is None:
+        return full, out, None
+    whole_sd = np.array(alone.sd[0], dtype=float)
+    whole_sd[:, cols] = sd
+    return full, out, whole_sd
 
 
 def _deliver(recording: Recording, values: np.ndarray, target: Path, sides: dict, result: FileResult,
@@ -583,7 +610,7 @@ def run(paths: list[str], out_dir, options: RepairOptions, progress=None) -> dic
         if options.per_file or (single and spec is None):
             groups = [[p] for p in readable]
         elif single:  # local with --cycles: the repetitions of a marker set are used together
-            groups = marker_set_groups([p for p in readable if scans[p].key[0] == "markers"], scans) + \
+            groups = cycle_groups([p for p in readable if scans[p].key[0] == "markers"], scans) + \
                      [[p] for p in readable if scans[p].key[0] != "markers"]
         elif options.common_markers:  # one joint fit on the markers every file has
             groups = [readable] if readable else []
@@ -731,6 +758,18 @@ def marker_set_groups(paths: list[str], scans: dict[str, Scan]) -> list[list[str
     keys: dict = {}
     for p in paths:
         keys.setdefault(scans[p].key, []).append(p)
+    return list(keys.values())
+
+
+def cycle_groups(paths: list[str], scans: dict[str, Scan]) -> list[list[str]]:
+    """marker_set_groups for the repetitions of `repair --cycles`: files whose labelled markers
+    are the same, whatever unlabelled trajectories (Vicon's `*N` points) some of them also hold.
+    Without this, one gait trial with two unlabelled points was fitted alone, without the other
+    eleven trials' repetitions for any of its markers (docs/repetitions.md)."""
+    keys: dict = {}
+    for p in paths:
+        labelled = frozenset(n for n in scans[p].key[1] if not n.startswith("*"))
+        keys.setdefault(labelled or scans[p].key, []).append(p)
     return list(keys.values())
 
 

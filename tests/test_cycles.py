@@ -591,3 +591,38 @@ def test_time_warp_of_many_pairs_matches_the_textbook_double_loop():
         expect = np.where(counts > 0, sums / np.maximum(counts, 1), np.nan)
         np.testing.assert_allclose(warped[p], expect, rtol=1e-12, atol=1e-12)
         assert cost[p] == pytest.approx(np.mean(real), rel=1e-12)
+
+
+def test_a_file_with_an_unlabelled_trajectory_joins_its_repetitions(tmp_path):
+    """`repair --cycles`: a file that also holds an unlabelled trajectory (Vicon's `*N`) is fitted
+    with the files of its labelled markers (repair.cycle_groups), and its extra point is filled
+    on its own afterwards, the file written whole in its own order. Before, its different marker
+    set made it a group alone (one gait trial lost the other eleven's repetitions)."""
+    import json
+    lines = fixture("gait-header.csv").read_text().splitlines()
+    header, rows = lines[0].split(","), [line.split(",") for line in lines[1:]]
+    paths = []
+    for k, name in enumerate(("a.csv", "b.csv", "c.csv")):
+        out_rows = []
+        for t, row in enumerate(rows):
+            cells = list(row)
+            if 40 + 10 * k <= t < 70 + 10 * k:  # each file loses another marker for 30 frames
+                cells[1 + 3 * k:4 + 3 * k] = ["", "", ""]
+            if name == "c.csv":  # and one file has an unlabelled point beside P05, with a gap
+                extra = [f"{float(v) + 50.0:.4f}" if v else "" for v in row[13:16]]
+                cells += ["", "", ""] if 100 <= t < 120 else extra
+            out_rows.append(cells)
+        head = header + (["*99_X", "*99_Y", "*99_Z"] if name == "c.csv" else [])
+        (tmp_path / name).write_text("\n".join(",".join(r) for r in [head] + out_rows) + "\n")
+        paths.append(tmp_path / name)
+    done = run_cli("repair", *paths, "-o", tmp_path / "out", "--no-plots", "--no-validate", "--cycles", "files")
+    assert done.returncode == 0, done.stderr
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert len({f["group"] for f in report["files"]}) == 1, [f["group"] for f in report["files"]]
+    source, repaired = formats.read(paths[2]), formats.read(tmp_path / "out" / "c.csv")
+    assert repaired.labels == source.labels and not np.isnan(repaired.values).any()
+    seen = ~np.isnan(source.values)
+    assert np.array_equal(repaired.values[seen], source.values[seen])
+    star = 3 * source.names.index("*99")
+    truth = np.array([[float(v) + 50.0 if v else np.nan for v in row[13:16]] for row in rows[100:120]])
+    assert np.sqrt(np.nanmean((repaired.values[100:120, star:star + 3] - truth) ** 2)) < 20.0
