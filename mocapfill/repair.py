@@ -149,7 +149,8 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
     if extras_after:
         for k, r in enumerate(recordings):
             if r.subset_of is not None and len(r.subset_of.names) > len(r.names):
-                recordings[k], filled_values[k], sd = _fill_extras(r, filled_values[k], sds and sds[k], options, seed)
+                recordings[k], filled_values[k], sd = _fill_extras(r, filled_values[k], None if sds is None else sds[k],
+                                                                   options, seed)
                 if sds is not None:
                     sds[k] = sd
     out = []
@@ -195,8 +196,7 @@ def _fill_extras(subset: Recording, values: np.ndarray, sd, options: "RepairOpti
     full, merged = _whole(subset, values)
     method = methods.get(options.method).from_params(dict(options.params))
     alone = pipeline.complete([full], [merged], method, np.random.default_rng(seed), pipeline.Processing())
-    index = {n: i for i, n in enumerate(full.names)}
-    cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in subset.names])
+    cols = _subset_columns(full, subset)
     out = alone.values[0]
     out[:, cols] = merged[:, cols]  # the group's fills stay as they are
     if sd is None or alone.sd is None:
@@ -797,12 +797,16 @@ def _whole(recording: Recording, values: np.ndarray) -> tuple[Recording, np.ndar
     """The file whole, in its own marker order, from a fit of `_restricted` markers."""
     if recording.subset_of is not None:
         full = recording.subset_of
-        index = {n: i for i, n in enumerate(full.names)}
-        cols = np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in recording.names])
         merged = full.values.copy()
-        merged[:, cols] = values
+        merged[:, _subset_columns(full, recording)] = values
         return full, merged
     return recording, values
+
+
+def _subset_columns(full: Recording, subset: Recording) -> np.ndarray:
+    """The XYZ columns of `full` that hold `subset`'s markers, in `subset`'s order."""
+    index = {n: i for i, n in enumerate(full.names)}
+    return np.concatenate([np.arange(3 * index[n], 3 * index[n] + 3) for n in subset.names])
 
 
 def _count(recording: Recording, values: np.ndarray, result: FileResult) -> None:

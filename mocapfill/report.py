@@ -344,10 +344,10 @@ def _cpu(fallback: str, cpuinfo: str = "/proc/cpuinfo") -> str:
     work 3 x faster than another (docs/results/repair-speed)."""
     try:
         with open(cpuinfo) as handle:
-            fields = dict(line.split(":", 1) for line in handle.read().split("\n\n")[0].splitlines() if ":" in line)
+            first = handle.read().split("\n\n")[0]  # the first processor's block
     except OSError:
         return fallback
-    fields = {k.strip(): v.strip() for k, v in fields.items()}
+    fields = {k.strip(): v.strip() for k, v in (line.split(":", 1) for line in first.splitlines() if ":" in line)}
     flags = fields.get("flags", "").split()
     vector = next((name for flag, name in (("avx512f", "AVX-512"), ("avx2", "AVX2")) if flag in flags), None)
     details = [f"family {fields['cpu family']} model {fields['model']}"] if "cpu family" in fields and "model" in fields else []
