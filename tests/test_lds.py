@@ -414,8 +414,8 @@ def test_fills_meet_the_data_at_both_ends_of_each_gap():
 
 
 def test_black_out_checks_hide_whole_frames_like_the_black_outs():
-    """A trial with black-outs gets checks of whole frames (blackout_blocks): blocks of the
-    black-outs' typical length, as many as cover their share of the trial (at most a quarter),
+    """A trial with black-outs gets checks of whole frames (blackout_blocks): blocks as long as
+    the black-outs' length-weighted 75th percentile, as many as cover their share of the trial (at most a quarter),
     dealt to the folds in turn; a trial without black-outs gets none."""
     T, D = 1200, 12
     seen = np.ones((T, D), dtype=bool)
@@ -429,27 +429,39 @@ def test_black_out_checks_hide_whole_frames_like_the_black_outs():
     assert {b - a for a, b in runs} == {12}
     assert 0.15 <= np.mean(blocks >= 0) <= 0.2 + 1e-9
     assert [int(blocks[a]) for a, _ in runs] == [k % lds.FOLDS for k in range(len(runs))]
+    seen[:] = True  # three 12-frame black-outs to one of 24: the checks are as long as the hard quarter's
+    for k, start in enumerate(range(30, T - 24, 60)):
+        seen[start:start + (24 if k % 4 == 3 else 12)] = False
+    black = ~seen.any(axis=1)
+    assert lds.typical_gap(~black[:, None]) == 12
+    assert {b - a for a, b in lds.runs_of_true(lds.blackout_blocks(seen) >= 0)} == {24}
     seen[:] = True
     seen[::2] = False  # black-outs on half the frames: the checks still hide at most a quarter
     assert np.mean(lds.blackout_blocks(seen) >= 0) <= lds.BLACKOUT_SHARE
 
 
 def test_excursions_are_the_distance_moved_at_the_speed_around_the_run():
+    """A black-out frame's excursion: the frames to the run's nearer observed end times the RMS
+    frame step around the run; a run at the trial's start has one end."""
     T = 60
     data = np.zeros((T, 6))
     data[:, 0] = 2.0 * np.arange(T)  # one coordinate of six moves 2 units a frame
     data[:, 3] = np.where(np.arange(T) < 30, 0.0, 1.0 * np.arange(T))  # another from frame 30 on, 1 a frame
     hidden = np.zeros(T, dtype=bool)
-    hidden[10:15] = hidden[40:48] = True
-    u = lds.excursions(data, [(10, 15), (40, 48)], hidden)
-    assert np.allclose(u, [5 * np.sqrt(4 / 6), 8 * np.sqrt(5 / 6)])
+    hidden[:4] = hidden[10:15] = hidden[40:48] = True
+    u = lds.excursions(data, [(0, 4), (10, 15), (40, 48)], hidden)
+    assert np.allclose(u[:4], np.array([4, 3, 2, 1]) * np.sqrt(4 / 6))
+    assert np.allclose(u[10:15], np.array([1, 2, 3, 2, 1]) * np.sqrt(4 / 6))
+    assert np.allclose(u[40:48], np.array([1, 2, 3, 4, 4, 3, 2, 1]) * np.sqrt(5 / 6))
+    assert np.isnan(u[~hidden]).all()
     hidden[:] = True  # no observed step around a run: no excursion
     assert np.isnan(lds.excursions(data, [(10, 15)], hidden)).all()
 
 
 def test_the_black_out_sd_grows_with_the_excursion_law_its_checks_follow():
-    """Check blocks whose error / sd grows as excursion^0.8 give the power 0.8 back, the factor of
-    each check entry, and a black-out's sd factor in a frame: (u / u0)^0.8, u0 the checks' median."""
+    """Check blocks whose error / sd grows as excursion^0.8 frame by frame give the power 0.8
+    back, the factor of each check entry, and a black-out frame's sd factor: (u / u0)^0.8, u0 the
+    checks' median."""
     from types import SimpleNamespace
     rng = np.random.default_rng(3)
     T, D = 600, 6
@@ -460,7 +472,9 @@ def test_the_black_out_sd_grows_with_the_excursion_law_its_checks_follow():
     for a, b in blocks:
         check[a:b] = True
     u = lds.excursions(data, blocks, check)
-    assert np.allclose(u, [(b - a) * speed[a] for a, b in blocks])
+    for a, b in blocks:
+        t = np.arange(a, b)
+        assert np.allclose(u[a:b], np.minimum(t - a + 1, b - t) * speed[a])
     sd = 2.0
     folds = []
     for f in range(2):
@@ -470,19 +484,20 @@ def test_the_black_out_sd_grows_with_the_excursion_law_its_checks_follow():
             if k % 2 == f:
                 hide[a:b] = True
                 signs = np.where(rng.random((b - a, D)) < 0.5, -1.0, 1.0)
-                guess[a:b] += signs * sd * 0.1 * u[k] ** 0.8  # |error| / sd exactly 0.1 u^0.8
+                guess[a:b] += signs * sd * 0.1 * u[a:b, None] ** 0.8  # |error| / sd exactly 0.1 u^0.8
         folds.append((hide, (guess, np.full((T, D), sd ** 2))))
     trial = SimpleNamespace(data=data, seen=np.ones((T, D), dtype=bool))
     power, reference, factors = lds._excursion_law(trial, folds, check)
-    assert power == pytest.approx(0.8) and reference == pytest.approx(np.median(u))
+    assert power == pytest.approx(0.8) and reference == pytest.approx(np.median(u[check]))
     for (hide, (guess, var)), factor in zip(folds, factors):
         z = ((guess - data) / np.sqrt(var))[hide]
         assert np.allclose(np.abs(z) / factor, 0.1 * reference ** 0.8)  # one |z| once shaped
     seen = np.ones((T, D), dtype=bool)
     seen[120:140] = seen[420:440] = False  # two black-outs, each within one speed
     shape = lds.blackout_shape(np.where(seen, data, np.nan), seen, power, reference)
-    expected = [(20 * speed[a] / reference) ** 0.8 for a in (120, 420)]
-    assert np.allclose([shape[120], shape[139], shape[420], shape[439]], np.repeat(expected, 2))
+    for a in (120, 420):
+        t = np.arange(a, a + 20)
+        assert np.allclose(shape[a:a + 20], (np.minimum(t - a + 1, a + 20 - t) * speed[a] / reference) ** 0.8)
     assert (shape[~(~seen).any(axis=1)] == 1).all()
 
 

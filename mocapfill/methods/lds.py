@@ -734,7 +734,10 @@ def _calibrate(fit: TrialFit, trial: _Prepared, folds: list, check_blackouts: np
     # its errors grow with that (on HDM_mm, development masks: error / sd from 0.05 in slow or
     # short black-outs to 6 in fast long ones; +-2 sd held 99 % of the slowest quarter's true
     # values and 77-82 % of the fastest's): the sd there gets a factor (excursion / reference)^p
-    # fitted on the black-out checks (_excursion_law)
+    # fitted on the black-out checks (_excursion_law), frame by frame: the errors grow from the
+    # black-out's ends to its middle, faster than the model's sd (HDM_mm, development masks: sd
+    # 2.8 x the RMSE one to three frames from an end, 0.74 x from 16 frames on, with one factor
+    # per black-out; 1.5 x and 0.96 x with one per frame; docs/results/lds-coverage)
     power, reference, check_factor = _excursion_law(trial, folds, check_blackouts)
     z_blackouts = [z / factor for z, factor in zip(z_blackouts, check_factor)]
     # ... and the scale matches the 95 % quantile of the checks' |z| so shaped to a normal's, the
@@ -764,47 +767,53 @@ def check_z_scores(trial: _Prepared, folds: list, check_blackouts: np.ndarray) -
 
 
 def excursions(data: np.ndarray, runs: list[tuple[int, int]], hidden: np.ndarray) -> np.ndarray:
-    """Per run [a, b) of frames, how far the body moves through it at the speed it has around it:
-    the run's length times the root mean square frame-to-frame step of every coordinate over up
-    to EDGE_STEPS steps on each side between frames outside `hidden` [T] (NaN: no such step)."""
+    """[T] per frame of each run [a, b) of frames, how far the body moves between it and the
+    run's nearer end at the speed it has around the run: the frames to the nearest frame outside
+    the run (1 next to an end; a run at the trial's start or end has one) times the root mean
+    square frame-to-frame step of every coordinate over up to EDGE_STEPS steps on each side
+    between frames outside `hidden` [T] (NaN outside the runs, or with no such step)."""
     T = len(data)
     step = np.diff(data, axis=0)  # NaN where either frame has the coordinate missing
     usable = ~hidden[:-1] & ~hidden[1:]
-    out = np.full(len(runs), np.nan)
-    for k, (a, b) in enumerate(runs):
+    out = np.full(T, np.nan)
+    for a, b in runs:
         near = [i for i in (*range(a - EDGE_STEPS - 1, a - 1), *range(b, b + EDGE_STEPS)) if 0 <= i < T - 1 and usable[i]]
         steps = step[near]
-        if np.isfinite(steps).any():
-            out[k] = (b - a) * float(np.sqrt(np.nanmean(steps ** 2)))
+        if not np.isfinite(steps).any():
+            continue
+        t = np.arange(a, b)
+        to_start, to_stop = (t - a + 1 if a > 0 else np.inf), (b - t if b < T else np.inf)
+        out[a:b] = np.minimum(to_start, to_stop) * float(np.sqrt(np.nanmean(steps ** 2)))
     return out
 
 
 def _excursion_law(trial: "_Prepared", folds: list, check_blackouts: np.ndarray):
-    """The power p and reference u0 of the black-out sd's factor (u / u0)^p, u a black-out's
-    excursion (excursions), fitted on the black-out checks: least squares of log(RMS error / RMS
-    sd) per check block on log u, p within [0, MAX_EXCURSION_POWER] (0 with fewer than
+    """The power p and reference u0 of the black-out sd's factor (u / u0)^p, u a black-out
+    frame's excursion (excursions), fitted on the black-out checks: least squares of log(RMS
+    error / RMS sd) per check frame on log u, p within [0, MAX_EXCURSION_POWER] (0 with fewer than
     MIN_EXCURSION_BLOCKS blocks), u0 their median u. And per fold the factor of each of its
     check entries (those check_z_scores gives, in its order)."""
     data, seen = trial.data, trial.seen
     hidden = check_blackouts | ~seen.any(axis=1)
     blocks = runs_of_true(check_blackouts)
     u = excursions(data, blocks, hidden)
-    ratio = np.full(len(blocks), np.nan)
-    for k, (a, b) in enumerate(blocks):
+    ratio = np.full(len(data), np.nan)
+    for a, b in blocks:
         mine = [(guess, guess_var) for hide, (guess, guess_var) in folds if hide[a].all()]
         if not mine:  # a fold not refitted (fill_trial's refits): no checks there
             continue
         (guess, guess_var), m = mine[0], seen[a:b]
-        if m.any():
-            ratio[k] = np.sqrt(np.mean((guess - data)[a:b][m] ** 2) / np.mean(guess_var[a:b][m]))
+        counts = m.sum(axis=1)
+        err2 = np.where(m, guess[a:b] - data[a:b], 0.0) ** 2
+        var = np.where(m, guess_var[a:b], 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio[a:b] = np.where(counts > 0, np.sqrt(err2.sum(axis=1) / var.sum(axis=1)), np.nan)
     ok = np.isfinite(u) & (u > 0) & np.isfinite(ratio) & (ratio > 0)
     power, reference = 0.0, float(np.median(u[ok])) if ok.any() else 1.0
-    if ok.sum() >= MIN_EXCURSION_BLOCKS and np.ptp(np.log(u[ok])) > 0:
+    fitted_blocks = sum(bool(ok[a:b].any()) for a, b in blocks)
+    if fitted_blocks >= MIN_EXCURSION_BLOCKS and np.ptp(np.log(u[ok])) > 0:
         power = float(np.clip(np.polyfit(np.log(u[ok]), np.log(ratio[ok]), 1)[0], 0.0, MAX_EXCURSION_POWER))
-    frame_u = np.full(len(data), reference)
-    for k, (a, b) in enumerate(blocks):
-        if ok[k]:
-            frame_u[a:b] = u[k]
+    frame_u = np.where(ok, u, reference)
     factors = []
     for hide, _ in folds:
         entries = hide & seen & check_blackouts[:, None]
@@ -814,13 +823,11 @@ def _excursion_law(trial: "_Prepared", folds: list, check_blackouts: np.ndarray)
 
 def blackout_shape(data: np.ndarray, seen: np.ndarray, power: float, reference: float) -> np.ndarray:
     """[T] the factor (u / reference)^power of every frame of a black-out (1 elsewhere), u the
-    black-out's excursion (excursions; the reference where it has none)."""
+    frame's excursion (excursions; the reference where it has none)."""
     black = ~seen.any(axis=1)
-    shape = np.ones(len(data))
-    runs = runs_of_true(black)
-    for (a, b), u in zip(runs, excursions(data, runs, black)):
-        shape[a:b] = ((u if np.isfinite(u) and u > 0 else reference) / reference) ** power
-    return shape
+    u = excursions(data, runs_of_true(black), black)
+    u = np.where(np.isfinite(u) & (u > 0), u, reference)
+    return np.where(black, (u / reference) ** power, 1.0)
 
 
 def _scale(z_scores: list[np.ndarray], quantile: float, floor: float = 1.0) -> float:
@@ -832,16 +839,17 @@ def _scale(z_scores: list[np.ndarray], quantile: float, floor: float = 1.0) -> f
 
 def blackout_blocks(seen: np.ndarray) -> np.ndarray:
     """[T] the check fold of each frame hidden whole, like a black-out (-1: none): when the trial
-    has black-outs (frames where nothing is seen), blocks of their typical length, as many as
-    cover the share of the trial they cover (at most BLACKOUT_SHARE), spread evenly and dealt to
-    the FOLDS folds in turn. (Blocks of the black-outs' own lengths in turn, tried with lds 12's
-    excursion law on development masks, made 85_02's +-2 sd coverage swing more: 84-100 %.)"""
+    has black-outs (frames where nothing is seen), blocks as long as their length-weighted
+    BLACKOUT_CHECK_SHARE quantile, as many as cover the share of the trial they cover (at most
+    BLACKOUT_SHARE), spread evenly and dealt to the FOLDS folds in turn. (Blocks of the
+    black-outs' own lengths in turn, or of 0.5, 1 and 2 times the typical one, made the +-2 sd
+    coverage swing more on development masks: 85_02 at 84-100 % and 87-100 %.)"""
     T = len(seen)
     black = ~seen.any(axis=1)
     out = np.full(T, -1)
     if black.sum() < 2 or black.all():
         return out
-    length = typical_gap(~black[:, None])
+    length = typical_gap(~black[:, None], BLACKOUT_CHECK_SHARE)
     period = max(length + 1, int(round(length / min(black.mean(), BLACKOUT_SHARE))))
     for k, start in enumerate(range(period // 2, T - length + 1, period)):
         out[start:start + length] = k % FOLDS
@@ -849,6 +857,11 @@ def blackout_blocks(seen: np.ndarray) -> np.ndarray:
 
 
 FOLDS = 4        # each check hides a quarter of the observed entries, in gap-sized blocks
+# the length-weighted quantile of the black-outs' lengths that sets their checks' length: the
+# checks reach as far from a black-out's ends as its long ones do, where the excursion law would
+# otherwise extrapolate (with the median, HDM_mm's +-2 sd held 89 % of the true values in its
+# black-outs of 36 frames or more on development masks; docs/results/lds-calibration, part f)
+BLACKOUT_CHECK_SHARE = 0.75
 BLACKOUT_SHARE = 0.25    # the black-out checks hide at most this share of the frames (blackout_blocks)
 SD_QUANTILE = 0.9  # the quantile of the checks' |z| that calibrates the sd outside black-outs
 BLACKOUT_QUANTILE = 0.95  # the quantile of their |z| that calibrates the sd in black-outs
@@ -876,7 +889,7 @@ def calibration_refits(seen: np.ndarray) -> int:
     return 1 if len(seen) >= LONG_TRIAL_FRAMES else CALIBRATION_REFITS
 
 
-def typical_gap(seen: np.ndarray) -> int:
+def typical_gap(seen: np.ndarray, share: float = 0.5) -> int:
     """The length of the gap a typical missing value lies in (the length-weighted median over
     every coordinate's gaps), at least 10 and at most 240 frames: the size of fill_trial's check
     blocks, so that the checks are as hard as the gaps (30-frame blocks flattered the dynamics on
@@ -886,7 +899,7 @@ def typical_gap(seen: np.ndarray) -> int:
         return 30
     lengths = np.sort(lengths)
     weight = np.cumsum(lengths) / lengths.sum()
-    return int(np.clip(lengths[np.searchsorted(weight, 0.5)], 10, 240))
+    return int(np.clip(lengths[np.searchsorted(weight, share)], 10, 240))
 
 
 class LDS(Method):
@@ -909,8 +922,10 @@ class LDS(Method):
     # 10: a prior on the rows of C (RIDGE, MAP EM; docs/results/lds-ridge); 11: the sd calibrated on the
     # 90 % quantile of the checks' |z| (SD_QUANTILE), not their median (the fills are unchanged);
     # 12: in a black-out the sd grows with how far the body moves through it (_excursion_law;
-    # the fills are unchanged)
-    version = 12
+    # the fills are unchanged); 13: ... and with how far the body moves between the frame and the
+    # black-out's nearer end (excursions per frame), its checks as long as the black-outs'
+    # length-weighted 75th percentile, not their median (BLACKOUT_CHECK_SHARE; the fills are unchanged)
+    version = 13
     single_trial = True
     independent_sequences = True
     has_variance = True
