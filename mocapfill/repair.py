@@ -143,6 +143,15 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
         recordings = [sub if sub is full else _restricted(full, sub) for full, sub in zip(recordings, matched)]
     cycle_spans = [spans[p] for p in paths] if spans is not None else None
     classes = [movements.get(p) for p in paths] if movements else None
+    found = None
+    if (cycle_spans is not None and len(recordings) > 1 and options.method == "local"
+            and recordings[0].kind == "markers" and not any(classes or [])):
+        # no cut table names the movements: the files' cycles grouped by their likeness, each
+        # movement's LDS continued from the model of all (local.shared_dynamics)
+        from .methods import repetitions
+        classes = repetitions.movement_classes([r.values for r in recordings], cycle_spans,
+                                               [r.rate for r in recordings])
+        found = len(set(classes) - {None})
     name = Path(paths[0]).name + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
     with progress.stage(name):
         filled_values, sds, note, checks, absent = _fit_observed(recordings, options, seed, cycle_spans, classes)
@@ -171,6 +180,9 @@ def repair_group(results: list[FileResult], targets: dict, keep: set, options: R
             values = np.where(withhold, np.nan, values)
             sd = np.where(withhold, np.nan, sd)
             result.withheld = int(withhold.sum())
+        if found:
+            movement = f"{classes[k]} of {found}" if classes[k] else "no movement"
+            result.note = "; ".join(x for x in (result.note, f"{movement} found by the files' likeness (--cycles)") if x)
         _count(r, values, result)
         result.bins = _bins(r, values, sd, result.validation)
         if result.left_missing and note:

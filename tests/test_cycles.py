@@ -1,6 +1,7 @@
 """Repetitions: C3D events, cut tables, the cycle finder, cycle pieces and the body frame
 (cycles.py, bodyframe.py, sequences.build(spans=...), `--cycles` and `--frame`)."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -493,6 +494,62 @@ def test_repetitions_of_another_movement_are_not_averaged_in():
     # the other movement's cycles are left out: mixed as good as the same movement alone (the set's
     # common length and frames differ a little), and from the other movement alone no prediction
     assert mixed < 1.2 * alone + 1.0 and np.isnan(wrong), (mixed, alone, wrong)
+
+
+def test_files_are_grouped_into_the_movements_they_repeat():
+    """Without a cut table, repetitions.movement_classes groups clips of three movements (each
+    clip its own tempo, place and heading; damaged) into those three, and one movement into no
+    classes at all."""
+    from mocapfill.methods import repetitions
+    clips, truth = [], []
+    for movement, seed in enumerate((11, 99, 7)):
+        rng = np.random.default_rng(seed)
+        for v in _repetitions(6, 90, rng):
+            v = v.copy()
+            start = int(rng.integers(0, 40))
+            v[start:start + 40, : 3 * int(rng.integers(1, 5))] = np.nan  # a gap in up to four markers
+            clips.append(v)
+            truth.append(movement)
+    order = np.random.default_rng(0).permutation(len(clips))  # the files in no particular order
+    clips, truth = [clips[i] for i in order], [truth[i] for i in order]
+    spans = [[(0, len(v))] for v in clips]
+    found = repetitions.movement_classes(clips, spans, rates=[120.0] * len(clips))
+    pairs = {(t, f) for t, f in zip(truth, found)}
+    assert len(pairs) == 3 and len({f for _, f in pairs}) == 3, pairs  # one class a movement
+    one = [c for c, t in zip(clips, truth) if t == 0]
+    one_spans = [[(0, len(v))] for v in one]
+    assert repetitions.movement_classes(one, one_spans, rates=[120.0] * len(one)) == [None] * len(one)
+    assert repetitions.movement_classes(one[:1], one_spans[:1]) == [None]
+
+
+def test_repair_cycles_files_reports_the_movements_it_found(tmp_path):
+    """`repair --cycles files` without a cut table: clips of two movements (one per file, every
+    marker damaged) are grouped by their likeness, each file told its movement in report.json;
+    the observed values are kept."""
+    paths, movement = [], {}
+    for m, seed in enumerate((11, 99)):
+        for k, v in enumerate(_repetitions(4, 90, np.random.default_rng(seed))):
+            v = v.copy()
+            for marker in range(8):  # every marker loses a block of frames
+                start = 5 + (7 * marker + 11 * k) % 50
+                v[start:start + 25, 3 * marker:3 * marker + 3] = np.nan
+            head = "Time," + ",".join(f"M{i}_{a}" for i in range(8) for a in "XYZ")
+            rows = [f"{t / 120:.4f}," + ",".join("" if np.isnan(x) else f"{x:.4f}" for x in row) for t, row in enumerate(v)]
+            path = tmp_path / f"m{m}_{k}.csv"
+            path.write_text("\n".join([head] + rows) + "\n")
+            paths.append(path)
+            movement[path.name] = m
+    done = run_cli("repair", *paths, "-o", tmp_path / "out", "--no-plots", "--no-validate", "--cycles", "files")
+    assert done.returncode == 0, done.stderr
+    report = json.loads((tmp_path / "out" / "report.json").read_text())
+    said = {Path(f["input"]).name: f["note"] for f in report["files"]}
+    found = {name: note.split(" found by")[0] for name, note in said.items()}
+    assert all(" of 2" in f for f in found.values()), said
+    assert len(set(found.values())) == 2 and all(
+        (found[a] == found[b]) == (movement[a] == movement[b]) for a in found for b in found), found
+    source, repaired = formats.read(paths[0]), formats.read(tmp_path / "out" / paths[0].name)
+    seen = ~np.isnan(source.values)
+    assert not np.isnan(repaired.values).any() and np.allclose(repaired.values[seen], source.values[seen], atol=1e-4)
 
 
 def test_frames_outside_the_cycles_are_filled_per_file_at_their_own_length(tmp_path):

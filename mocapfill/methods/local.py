@@ -977,8 +977,10 @@ class Local(Method):
     # refit 20, not 30 (DYNAMICS_ITER); with --cycles, the LDS shared by the files has the prior on C too
     # (lds.fill_shared's ridge); 13: that LDS of a long trial runs 20 EM iterations, not 50; the rigid
     # groups' rotations by Horn's quaternion (best_rotations; the fills within 0.05 mm); 14: with
-    # --cycles, the LDS shared by the files has up to 64 states, not 32 (lds.SHARED_MAX_STATE_DIM)
-    version = 14
+    # --cycles, the LDS shared by the files has up to 64 states, not 32 (lds.SHARED_MAX_STATE_DIM);
+    # 15: without a cut table's classes, the files' cycles grouped into movements by their likeness
+    # (repetitions.movement_classes), each movement's LDS continued from the model of all
+    version = 15
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)

@@ -11,7 +11,8 @@ its neighbours are missing too.
 3. The prediction is mapped back to the cycle's native frames and to the lab.
 A cycle never predicts itself, but its own observed values choose its neighbours, their warp and
 its offsets, so `predictions` also returns cross-fitted checks (two folds of alternating blocks)
-for `local` to score the predictor on pretend gaps honestly.
+for `local` to score the predictor on pretend gaps honestly. `movement_classes` groups the
+cycles into movements by the same comparison, for `local`'s LDS of each movement.
 
 Why not the Multi-GPDS here: a fit of the cut clips takes minutes and honest scores would need
 more fits; this nearest-repetition regression costs O(N K T^2 D) and is what the dictionary
@@ -123,15 +124,8 @@ def _predict(placed, nearest: int, own_frames: list[np.ndarray]) -> list[np.ndar
 def _neighbours(filled0, seen, nearest: int, own_frames: np.ndarray):
     """The pairs (n, m): cycle n's `nearest` most similar others m that repeat its movement,
     the cycle's own values used only at `own_frames` [T]."""
-    N, T, C = filled0.shape
-    own_seen = seen & own_frames[None, :, None]
-    own0 = np.where(own_seen, filled0, 0.0)
-    # mean squared difference over the entries both cycles observe
-    s_own, s_all = own_seen.astype(float), seen.astype(float)
-    both = np.einsum("ntc,mtc->nm", s_own, s_all)
-    diff = (np.einsum("ntc,mtc->nm", own0 ** 2, s_all) + np.einsum("ntc,mtc->nm", s_own, filled0 ** 2)
-            - 2 * np.einsum("ntc,mtc->nm", own0, filled0)) / np.maximum(both, 1.0)
-    diff[both < 1] = np.inf
+    N = len(filled0)
+    diff, spread = _differences(filled0, seen, seen & own_frames[None, :, None])
     np.fill_diagonal(diff, np.inf)
     candidates = np.argsort(diff, axis=1, kind="stable")[:, :nearest]  # [N, K] by the plain distance
     pairs_n = np.repeat(np.arange(N), candidates.shape[1])
@@ -140,11 +134,72 @@ def _neighbours(filled0, seen, nearest: int, own_frames: np.ndarray):
     # cycle's own spread (twice its variance per entry: 0 = identical, 1 = unrelated, the
     # finder's measure) is another movement (a take's bouts of different arm circles), and
     # averaging it in misleads
+    ok = np.isfinite(diff[pairs_n, pairs_m]) & (diff[pairs_n, pairs_m] <= SAME_MOVEMENT * spread[pairs_n])
+    return pairs_n[ok], pairs_m[ok]
+
+
+def _differences(filled0, seen, own_seen):
+    """[N, N] the mean squared difference of cycle n (its entries in `own_seen`) from cycle m
+    over the entries both observe (inf: none), and [N] each cycle's spread: twice its variance
+    per entry about its own mean, over `own_seen`."""
+    own0 = np.where(own_seen, filled0, 0.0)
+    s_own, s_all = own_seen.astype(float), seen.astype(float)
+    both = np.einsum("ntc,mtc->nm", s_own, s_all)
+    diff = (np.einsum("ntc,mtc->nm", own0 ** 2, s_all) + np.einsum("ntc,mtc->nm", s_own, filled0 ** 2)
+            - 2 * np.einsum("ntc,mtc->nm", own0, filled0)) / np.maximum(both, 1.0)
+    diff[both < 1] = np.inf
     count = np.maximum(own_seen.sum(axis=1), 1)  # [N, C]
     centred = np.where(own_seen, filled0 - own0.sum(axis=1, keepdims=True) / count[:, None, :], 0.0)
     spread = 2 * (centred ** 2).sum(axis=(1, 2)) / np.maximum(own_seen.sum(axis=(1, 2)), 1)
-    ok = np.isfinite(diff[pairs_n, pairs_m]) & (diff[pairs_n, pairs_m] <= SAME_MOVEMENT * spread[pairs_n])
-    return pairs_n[ok], pairs_m[ok]
+    return diff, spread
+
+
+def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]],
+                     rates: list[float | None] | None = None) -> list[str | None]:
+    """Per recording, the movement its cycles repeat, found from the cycles when no cut table
+    names one: the cycles (in their frames and resampled as `predictions` has them) grouped by
+    average linkage on their difference over their spreads (_differences, the geometric mean of
+    the two spreads: 0 = identical, 1 = unrelated), cut at SAME_MOVEMENT, the level at which
+    `predictions` calls two cycles repetitions of one movement. A recording gets the class of
+    most of its cycle frames. All None when every cycle falls in one class (nothing to tell
+    apart) or there are fewer than two cycles. On the 160 HDM05 cut clips of 8 classes this
+    gives 10 groups (adjusted Rand index 0.95 against the classes) on the complete clips, and
+    15 (0.83) with every marker damaged at ratio 0.5 (a development mask); the 12 gait trials
+    stay one class (docs/repetitions.md)."""
+    from scipy.cluster import hierarchy
+    from scipy.spatial.distance import squareform
+
+    if rates is not None and all(v.shape[1] % 3 == 0 for v in values):
+        frames = _cycle_frames(values, spans)
+        values = [f.to_body(v) for f, v in zip(frames, values)]
+    pieces = [(r, a, b) for r, s in enumerate(spans) for a, b in s]
+    none = [None] * len(values)
+    if len(pieces) < 2:
+        return none
+    T = max(2, int(np.median([b - a for _, a, b in pieces])))
+    Z = np.stack([Resampler(b - a, T).forward(values[r][a:b]) for r, a, b in pieces])
+    filled0, seen, _ = _placed(Z)
+    diff, spread = _differences(filled0, seen, seen)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = diff / np.sqrt(np.maximum(spread[:, None] * spread[None, :], 1e-300))
+    ratio = np.where(np.isfinite(ratio), ratio, UNRELATED)  # no entry observed by both: unrelated
+    ratio = np.maximum((ratio + ratio.T) / 2, 0.0)
+    np.fill_diagonal(ratio, 0.0)
+    label = hierarchy.fcluster(hierarchy.linkage(squareform(ratio, checks=False), "average"),
+                               SAME_MOVEMENT, "distance")
+    if label.max() == 1:
+        return none
+    out = []
+    for r in range(len(values)):
+        weight = np.zeros(label.max() + 1)
+        for (rr, a, b), k in zip(pieces, label):
+            if rr == r:
+                weight[k] += b - a
+        out.append(f"movement {int(weight.argmax())}" if weight.any() else None)
+    return out
+
+
+UNRELATED = 10.0  # the difference ratio given to two cycles that observe no entry in common
 
 
 def _average(filled0, own_seen, place, pairs_n, warped, cost) -> np.ndarray:
