@@ -46,16 +46,11 @@ def predictions(values: list[np.ndarray], spans: list[list[tuple[int, int]]], le
     at observed frames against 30.3 mm at removed ones for squats); `checks` are cross-fitted:
     each of two folds of alternating blocks of the cycle predicted with only the other fold's
     values as the cycle's own."""
-    frames = None
-    if rates is not None and all(v.shape[1] % 3 == 0 for v in values):
-        frames = _cycle_frames(values, spans)
-        values = [f.to_body(v) for f, v in zip(frames, values)]
-    pieces = [(r, a, b) for r, s in enumerate(spans) for a, b in s]
+    frames, pieces, Z = _resampled_cycles(values, spans, rates, length)
     out = [np.full(v.shape, np.nan) for v in values]
-    if len(pieces) < 2:
+    if Z is None:
         return out, [o.copy() for o in out]
-    T = length or max(2, int(np.median([b - a for _, a, b in pieces])))
-    Z = np.stack([Resampler(b - a, T).forward(values[r][a:b]) for r, a, b in pieces])  # [N, T, C]
+    T = Z.shape[1]
     fold = (np.arange(T) * FOLDS // T) % 2 == 0
     # the whole cycles, and each fold predicted without its own frames, warped in one batch
     full, fold_a, fold_b = _predict(_placed(Z), nearest, [np.ones(T, bool), ~fold, fold])
@@ -70,6 +65,21 @@ def predictions(values: list[np.ndarray], spans: list[list[tuple[int, int]]], le
         out = [f.to_lab(o) for f, o in zip(frames, out)]
         checks = [f.to_lab(o) for f, o in zip(frames, checks)]
     return out, checks
+
+
+def _resampled_cycles(values, spans, rates, length: int | None = None):
+    """The recordings' frames of _cycle_frames (None for channels or without `rates`), the
+    cycles as (recording, start, stop), and the cycles in those frames resampled to `length`
+    (default: the median cycle length) [N, T, C]; None with fewer than two cycles."""
+    frames = None
+    if rates is not None and all(v.shape[1] % 3 == 0 for v in values):
+        frames = _cycle_frames(values, spans)
+        values = [f.to_body(v) for f, v in zip(frames, values)]
+    pieces = [(r, a, b) for r, s in enumerate(spans) for a, b in s]
+    if len(pieces) < 2:
+        return frames, pieces, None
+    T = length or max(2, int(np.median([b - a for _, a, b in pieces])))
+    return frames, pieces, np.stack([Resampler(b - a, T).forward(values[r][a:b]) for r, a, b in pieces])
 
 
 def _cycle_frames(values, spans):
@@ -169,15 +179,10 @@ def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]
     from scipy.cluster import hierarchy
     from scipy.spatial.distance import squareform
 
-    if rates is not None and all(v.shape[1] % 3 == 0 for v in values):
-        frames = _cycle_frames(values, spans)
-        values = [f.to_body(v) for f, v in zip(frames, values)]
-    pieces = [(r, a, b) for r, s in enumerate(spans) for a, b in s]
+    _, pieces, Z = _resampled_cycles(values, spans, rates)
     none = [None] * len(values)
-    if len(pieces) < 2:
+    if Z is None:
         return none
-    T = max(2, int(np.median([b - a for _, a, b in pieces])))
-    Z = np.stack([Resampler(b - a, T).forward(values[r][a:b]) for r, a, b in pieces])
     filled0, seen, _ = _placed(Z)
     diff, spread = _differences(filled0, seen, seen)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -189,14 +194,9 @@ def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]
                                SAME_MOVEMENT, "distance")
     if label.max() == 1:
         return none
-    out = []
-    for r in range(len(values)):
-        weight = np.zeros(label.max() + 1)
-        for (rr, a, b), k in zip(pieces, label):
-            if rr == r:
-                weight[k] += b - a
-        out.append(f"movement {int(weight.argmax())}" if weight.any() else None)
-    return out
+    weight = np.zeros((len(values), label.max() + 1))  # each recording's cycle frames per class
+    np.add.at(weight, ([r for r, _, _ in pieces], label), [b - a for _, a, b in pieces])
+    return [f"movement {int(w.argmax())}" if w.any() else None for w in weight]
 
 
 UNRELATED = 10.0  # the difference ratio given to two cycles that observe no entry in common
