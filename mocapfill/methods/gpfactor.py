@@ -383,7 +383,11 @@ class GPFactorModel(Method):
     has_variance = True
     init = "pca"  # the subclasses with their own __init__ (vbmc, ar1, ssgp, ibpgp) keep this start
 
-    def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", latent_dim: int = 1, max_iter: int = 300,
+    # latent_dim: Q of the GPDS latent space (mgpds; Multi-GP has none). Table 6.2 sets Q = 1 for
+    # HDM05; Q = 2 chosen on development masks: the arm circles of HDM_bd_05-01 cut by --cycles auto
+    # 22.0 mm against 23.5 at Q = 1, the cut clips level (79.2 against 79.0 mm), each fit about
+    # twice as long (docs/results/hdm-bd-cycles)
+    def __init__(self, n_factors: int = 64, n_inducing: int | str = "auto", latent_dim: int = 2, max_iter: int = 300,
                  tol: float = 1e-5, n_gd: int = 10, n_freq: int = 5, a: float = 1e-3, b: float = 1e-3,
                  stop: str = "heldout", init: str = "pca"):
         self.n_factors = positive("n_factors", n_factors, integer=True)
@@ -839,9 +843,10 @@ class VBMC(GPFactorModel):
 
 
 class MultiGPDS(GPFactorModel):
-    version = 6  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
+    version = 7  # 2: a hyper-parameter round that lowers the bound is undone; 3: M "auto", 300 iterations;
     # 4: q(u) and eq. 6.44 whitened (whiten); 5: stop="heldout"; 6: a round that leaves a K_MM
-    # conditioned worse than MAX_KMM_CONDITION is undone too (fits of the cut clips reach 7e6)
+    # conditioned worse than MAX_KMM_CONDITION is undone too (fits of the cut clips reach 7e6);
+    # 7: a two-dimensional latent space by default (latent_dim 2, not Table 6.2's 1)
     name = "mgpds"
     summary = "Multi-GPDS: shared dictionary of GPDS factors, variational Bayes (thesis ch. 6)"
     reference = "thesis section 6.2"
