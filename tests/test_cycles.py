@@ -522,6 +522,28 @@ def test_files_are_grouped_into_the_movements_they_repeat():
     assert repetitions.movement_classes(one[:1], one_spans[:1]) == [None]
 
 
+def test_a_movement_whose_repetitions_vary_along_a_chain_stays_one_movement():
+    """The grouping's rule on difference ratios (repetitions._groups): a movement of 16 clips, each
+    close to the next (ratio 0.42) but the first and last far apart (2.1), the median pair at
+    0.9 (HDM05's kicks: 0.37 to the nearest kick, 1.0 at the median), and a compact movement of
+    10 (0.2), the two unrelated (2.0). Average linkage on the ratios, cut at the same-movement
+    level, splits the chain; shared nearest neighbours keep it whole, and the other apart."""
+    from scipy.cluster import hierarchy
+    from scipy.spatial.distance import squareform
+
+    from mocapfill.methods import repetitions
+    chain = np.arange(16)
+    ratio = np.full((26, 26), 2.0)
+    ratio[:16, :16] = 0.3 + 0.12 * np.abs(chain[:, None] - chain[None, :])
+    ratio[16:, 16:] = 0.2
+    np.fill_diagonal(ratio, 0.0)
+    label = repetitions._groups(ratio)
+    assert len(set(label[:16])) == 1 and len(set(label[16:])) == 1 and label[0] != label[16], label
+    averaged = hierarchy.fcluster(hierarchy.linkage(squareform(ratio), "average"), repetitions.SAME_MOVEMENT,
+                                  "distance")
+    assert len(set(averaged[:16])) > 1  # what the rule replaces splits it
+
+
 def test_repair_cycles_files_reports_the_movements_it_found(tmp_path):
     """`repair --cycles files` without a cut table: clips of two movements (one per file, every
     marker damaged) are grouped by their likeness, each file told its movement in report.json;

@@ -979,8 +979,9 @@ class Local(Method):
     # groups' rotations by Horn's quaternion (best_rotations; the fills within 0.05 mm); 14: with
     # --cycles, the LDS shared by the files has up to 64 states, not 32 (lds.SHARED_MAX_STATE_DIM);
     # 15: without a cut table's classes, the files' cycles grouped into movements by their likeness
-    # (repetitions.movement_classes), each movement's LDS continued from the model of all
-    version = 15
+    # (repetitions.movement_classes), each movement's LDS continued from the model of all; 16: the
+    # movements grouped by their shared nearest neighbours (repetitions._groups), not the average ratio
+    version = 16
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)

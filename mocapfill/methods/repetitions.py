@@ -167,18 +167,16 @@ def _differences(filled0, seen, own_seen):
 def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]],
                      rates: list[float | None] | None = None) -> list[str | None]:
     """Per recording, the movement its cycles repeat, found from the cycles when no cut table
-    names one: the cycles (in their frames and resampled as `predictions` has them) grouped by
-    average linkage on their difference over their spreads (_differences, the geometric mean of
-    the two spreads: 0 = identical, 1 = unrelated), cut at SAME_MOVEMENT, the level at which
-    `predictions` calls two cycles repetitions of one movement. A recording gets the class of
-    most of its cycle frames. All None when every cycle falls in one class (nothing to tell
-    apart) or there are fewer than two cycles. On the 160 HDM05 cut clips of 8 classes this
-    gives 10 groups (adjusted Rand index 0.95 against the classes) on the complete clips, and
-    15 (0.83) with every marker damaged at ratio 0.5 (a development mask); the 12 gait trials
-    stay one class (docs/repetitions.md)."""
-    from scipy.cluster import hierarchy
-    from scipy.spatial.distance import squareform
-
+    names one: the cycles (in their frames and resampled as `predictions` has them) compared by
+    their difference over their spreads (_differences, the geometric mean of the two spreads:
+    0 = identical, 1 = unrelated, SAME_MOVEMENT the level at which `predictions` calls two
+    cycles repetitions of one movement) and grouped by the near neighbours they share (_groups).
+    A recording gets the class of most of its cycle frames. All None when every cycle falls in
+    one class (nothing to tell apart) or there are fewer than two cycles. On the 160 HDM05 cut
+    clips of 8 classes this gives 9 groups (adjusted Rand index 0.96 against the classes) on the
+    complete clips, and 11 (0.93) with every marker damaged at ratio 0.5 (development masks 5
+    and 6; average linkage on the ratios gave 0.95, 0.83 and 0.84); the 12 gait trials stay one
+    class (docs/repetitions.md)."""
     _, pieces, Z = _resampled_cycles(values, spans, rates)
     none = [None] * len(values)
     if Z is None:
@@ -190,8 +188,7 @@ def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]
     ratio = np.where(np.isfinite(ratio), ratio, UNRELATED)  # no entry observed by both: unrelated
     ratio = np.maximum((ratio + ratio.T) / 2, 0.0)
     np.fill_diagonal(ratio, 0.0)
-    label = hierarchy.fcluster(hierarchy.linkage(squareform(ratio, checks=False), "average"),
-                               SAME_MOVEMENT, "distance")
+    label = _groups(ratio)
     if label.max() == 1:
         return none
     weight = np.zeros((len(values), label.max() + 1))  # each recording's cycle frames per class
@@ -200,6 +197,36 @@ def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]
 
 
 UNRELATED = 10.0  # the difference ratio given to two cycles that observe no entry in common
+# chosen on the complete clips and development masks 5 and 6 (k 8-16, cuts 0.6-0.95 tried): k 12
+# and 0.9 gave ARI 0.96, 0.93 and 0.93; 0.95 or k 14 joined the kicks to the hops on one mask
+SHARED_NEIGHBOURS, SHARED_CUT = 12, 0.9
+
+
+def _groups(ratio: np.ndarray) -> np.ndarray:
+    """[N] labels 1, 2, ... of the cycles' movements from their [N, N] difference ratios: average
+    linkage on the share of near neighbours they do not have in common (_unshared), cut at
+    SHARED_CUT."""
+    from scipy.cluster import hierarchy
+    from scipy.spatial.distance import squareform
+    return hierarchy.fcluster(hierarchy.linkage(squareform(_unshared(ratio), checks=False), "average"),
+                              SHARED_CUT, "distance")
+
+
+def _unshared(ratio: np.ndarray) -> np.ndarray:
+    """[N, N] the share of their SHARED_NEIGHBOURS nearest cycles (themselves included) two cycles
+    do not have in common, 1 where their difference ratio calls them unrelated (SAME_MOVEMENT
+    or more): shared nearest neighbours (Jarvis & Patrick 1973). A movement whose repetitions
+    vary (HDM05's kicks: each kick's nearest kick at a ratio of 0.37, the class's median 1.0)
+    stays one chain of near neighbours where the ratios' average would split it."""
+    N = len(ratio)
+    k = min(SHARED_NEIGHBOURS, N - 1)
+    nearest = np.argsort(ratio, axis=1, kind="stable")[:, :k + 1]
+    member = np.zeros((N, N))
+    member[np.arange(N)[:, None], nearest] = 1.0
+    apart = 1.0 - member @ member.T / (k + 1)
+    apart[ratio >= SAME_MOVEMENT] = 1.0
+    np.fill_diagonal(apart, 0.0)
+    return apart
 
 
 def _average(filled0, own_seen, place, pairs_n, warped, cost) -> np.ndarray:
