@@ -424,8 +424,8 @@ def warped_factor_data(seed, N=20, T=40, D=9, K=3, noise=0.05, missing=0.6):
 
 def test_gpds_prior_helps_on_factors_warped_in_time():
     """The thesis's claim for the GPDS prior, where its premise holds: with factors whose speed
-    changes over time, Multi-GPDS fills below Multi-GP (here 0.051 against 0.056 over 4 data
-    sets, 60 % missing; below on each), both near the noise level (0.05) and far below interp.
+    changes over time, Multi-GPDS fills below Multi-GP (here 0.053 against 0.058 over 4 data
+    sets, 60 % missing), both near the noise level (0.05) and far below interp.
     The warp is one-dimensional, so `mgpds` gets Q = 1 (its default Q = 2 scored 0.057 here)."""
     rmse = {"mgpds": [], "multigp": [], "interp": []}
     for seed in range(4):
