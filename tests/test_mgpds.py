@@ -427,13 +427,12 @@ def test_gpds_prior_helps_on_factors_warped_in_time():
     changes over time, Multi-GPDS fills below Multi-GP (here 0.053 against 0.058 over 4 data
     sets, 60 % missing), both near the noise level (0.05) and far below interp.
     The warp is one-dimensional, so `mgpds` gets Q = 1 (its default Q = 2 scored 0.057 here)."""
-    rmse = {"mgpds": [], "multigp": [], "interp": []}
+    settings = {"mgpds": {"n_factors": 6, "latent_dim": 1}, "multigp": {"n_factors": 6}, "interp": {}}
+    rmse = {name: [] for name in settings}
     for seed in range(4):
         clean, Y, removed = warped_factor_data(seed)
         for name, values in rmse.items():
-            model = (methods.get(name)() if name == "interp" else
-                     methods.get(name)(n_factors=6, latent_dim=1) if name == "mgpds" else methods.get(name)(n_factors=6))
-            fill = model.fit(Y, np.random.default_rng(seed)).mean
+            fill = methods.get(name)(**settings[name]).fit(Y, np.random.default_rng(seed)).mean
             values.append(float(np.sqrt(np.mean((fill - clean)[removed] ** 2))))
     mean = {k: np.mean(v) for k, v in rmse.items()}
     assert mean["mgpds"] < 0.95 * mean["multigp"], rmse
