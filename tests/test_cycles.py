@@ -516,7 +516,6 @@ def test_files_are_grouped_into_the_movements_they_repeat():
     found = repetitions.movement_classes(clips, spans, rates=[120.0] * len(clips))
     pairs = {(t, f) for t, f in zip(truth, found)}
     assert len(pairs) == 3 and len({f for _, f in pairs}) == 3, pairs  # one class a movement
-    assert all(isinstance(f, repetitions.Found) for f in found)  # a guess: each file's LDS is chosen
     one = [c for c, t in zip(clips, truth) if t == 0]
     one_spans = [[(0, len(v))] for v in one]
     assert repetitions.movement_classes(one, one_spans, rates=[120.0] * len(one)) == [None] * len(one)

@@ -234,30 +234,6 @@ def test_groups_of_a_shared_fit_learn_their_own_dynamics_from_the_model_of_all()
     assert np.array_equal(grouped[19].params.A, one[19].params.A) and np.array_equal(grouped[19].values, one[19].values)
 
 
-def test_a_trial_grouped_with_the_wrong_movement_takes_the_model_that_explains_it():
-    """Groups found from the trials' likeness are a guess (`choose`): a trial of movement b put
-    in a's group takes b's model, under which its observed entries are more likely, and is
-    filled better; the trials grouped right keep their group's model. Without `choose` (a cut
-    table's classes) it keeps a's."""
-    rng = np.random.default_rng(5)
-    a, _ = known_lds(rng, T=2, D=30)
-    b, _ = known_lds(rng, T=2, D=30)
-    b.A[:2, :2] = 0.97 * np.array([[np.cos(0.4), -np.sin(0.4)], [np.sin(0.4), np.cos(0.4)]])
-    trials = [draw(p, 40, rng) for p in [a] * 10 + [b] * 10]
-    damaged = short_trial_damage(trials, rng, 25, 10)
-    labels = ["a"] * 11 + ["b"] * 9  # trial 10 is b's
-    given = lds.fill_shared(damaged, state_dim=4, frame="lab", groups=labels)
-    chosen = lds.fill_shared(damaged, state_dim=4, frame="lab", groups=labels, choose=True)
-    assert given[10].params is given[0].params and chosen[10].params is chosen[11].params
-    assert all(chosen[k].params is chosen[0].params for k in range(10))
-    assert all(np.array_equal(chosen[k].params.A, given[k].params.A) for k in range(11, 20))
-
-    def err(fit, k):
-        return np.sqrt(np.mean((fit.values - trials[k])[np.isnan(damaged[k])] ** 2))
-    # 0.37 against 1.61 measured
-    assert err(chosen[10], 10) < 0.7 * err(given[10], 10), (err(chosen[10], 10), err(given[10], 10))
-
-
 def test_a_shared_fit_with_a_file_that_observes_nothing():
     """A file of the group with no observed value (a --cycles group's empty take) is left
     missing, without a warning, and the others are filled."""

@@ -294,11 +294,10 @@ def test_files_share_one_lds_under_heavy_damage(monkeypatch):
 def test_the_files_of_a_movement_share_its_own_lds():
     """With a class per file (a cut table's), local asks fill_shared for a model per class (its
     `groups`), and gives each heavily damaged file its own fit's pair; without classes, one model
-    for all; with movements found from the files' likeness, each file's model chosen."""
+    for all."""
     from types import SimpleNamespace
 
     from mocapfill.methods import lds
-    from mocapfill.methods.repetitions import Found
     truth = _oscillating_markers()
     trials = [_every_marker_damaged(truth, shift) for shift in (0, 9, 17)]
     light = truth.copy()
@@ -308,18 +307,14 @@ def test_the_files_of_a_movement_share_its_own_lds():
 
     def fake(datas, **options):  # what local asks for (the fit itself: test_lds)
         fits = [SimpleNamespace(values=np.full_like(d, k), checks=np.full_like(d, -k)) for k, d in enumerate(datas)]
-        calls.append((len(datas), options.get("groups"), options.get("choose"), fits))
+        calls.append((len(datas), options.get("groups"), fits))
         return fits
-    found = [Found(f"movement {k}") for k in (1, 1, 2, 1)]
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(lds, "fill_shared", fake)
         pairs = L.Local().shared_dynamics(trials, ["walk", "walk", "run", "walk"])
         assert L.Local().shared_dynamics(trials)[0] is not None
-        L.Local().shared_dynamics(trials, found)
-    # a table's classes are the user's: no choosing; movements found from likeness are a guess
-    assert [(n, groups, choose) for n, groups, choose, _ in calls] == [
-        (4, ["walk", "walk", "run", "walk"], False), (4, None, False), (4, found, True)]
-    fits = calls[0][3]
+    assert [(n, groups) for n, groups, _ in calls] == [(4, ["walk", "walk", "run", "walk"]), (4, None)]
+    fits = calls[0][2]
     for k in range(3):
         assert pairs[k][0] is fits[k].values and pairs[k][1] is fits[k].checks
     assert pairs[3] is None  # lightly damaged: no dynamics predictor

@@ -533,8 +533,7 @@ SHARED_MAX_STATE_DIM = 64
 
 def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = SHARED_ITER,
                 tol: float = 1e-6, frame: str = "body", checks: bool = False, meet_data: bool = False,
-                blackout_checks: bool = False, groups: list | None = None, choose: bool = False,
-                ridge: float = RIDGE) -> list[TrialFit]:
+                blackout_checks: bool = False, groups: list | None = None, ridge: float = RIDGE) -> list[TrialFit]:
     """fill_trial for trials of one marker set that repeat one another (cut clips of movements,
     the trials of an archive): one model for all of them. Each trial in its own body frame, all
     about one centre and in one scale; EM learns the parameters from the trials cut into pieces
@@ -556,10 +555,7 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     what all the trials taught (the development mask of the 160 HDM05 clips, the LDS alone:
     33.3 mm with one model for all, 29.1 with each class's model fitted from scratch, and
     continued from the model of all 27.6, 26.3 and 25.7 mm after 3, 8 and 15 iterations, every
-    class gaining). The other trials keep the model of all. With `choose` (groups found from the
-    trials' likeness, not given), every trial then takes the model, of all the trials or of any
-    group, under which its observed entries are most likely (_most_likely): a kick grouped with
-    the hops takes the kicks' model. `ridge`: the prior on the rows of C
+    class gaining). The other trials keep the model of all. `ridge`: the prior on the rows of C
     (RIDGE; 0: plain maximum likelihood), its lambda set from the pieces (initial)."""
     observed = np.concatenate([d[~np.isnan(d)] for d in datas])
     unit = float(np.std(observed)) if observed.size else 1.0
@@ -579,12 +575,9 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
             group = _fit_pieces(_pieces([prepared[k] for k in members]), state_dim, GROUP_ITER, tol, start=shared)
             for k in members:
                 models[k] = group
-    posteriors = [None] * len(prepared)
-    if choose:
-        models, posteriors = _most_likely(prepared, models, (shared, trace))
     fits = []
-    for t, (params, trace), post in zip(prepared, models, posteriors):
-        values, variance = t.to_data(*predict(params, post if post is not None else e_step(params, t.Z, t.seen)))
+    for t, (params, trace) in zip(prepared, models):
+        values, variance = t.to_data(*predict(params, e_step(params, t.Z, t.seen)))
         if meet_data:
             values = meets_data(t.data, t.seen, values)
         fit = TrialFit(values, variance, params, trace)
@@ -605,28 +598,6 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
             _calibrate(fit, t, folds, blackouts)
         fits.append(fit)
     return fits
-
-
-def _most_likely(prepared: list["_Prepared"], models: list, shared: tuple) -> tuple[list, list]:
-    """Per trial, of the distinct models (`shared`, the model of all, and the groups' in
-    `models`), the one under which the trial's observed entries are most likely, and the trial's
-    posterior under it. A group's model has seen its members' data, so a member leaves its group
-    only for a model that explains it better despite that. On development masks of the 160 HDM05
-    clips (every marker losing half its frames, seeds 5 and 6), `local --cycles files` moved 17
-    and 13 clips, mostly kicks, and went from 18.0 to 17.8 mm and from 18.4 to 17.8 (the classes
-    given in a table: 17.6 on seed 5)."""
-    candidates = list({id(m[0]): m for m in [shared, *models]}.values())
-    if len(candidates) < 2:
-        return models, [None] * len(prepared)
-    chosen, posteriors = [], []
-    for t in prepared:  # the trial under every model in one batched pass
-        Y, seen = t.Z[:, None], t.seen[:, None]
-        n = len(candidates)
-        posts = e_step_models([m[0] for m in candidates], [Y] * n, [seen] * n, [MaskGroups.of(seen)] * n)
-        best = int(np.argmax([post.loglik for post in posts]))
-        chosen.append(candidates[best])
-        posteriors.append(_single(posts[best]))
-    return chosen, posteriors
 
 
 def _pieces(prepared: list["_Prepared"]) -> tuple[np.ndarray, np.ndarray]:

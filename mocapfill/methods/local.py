@@ -980,9 +980,8 @@ class Local(Method):
     # --cycles, the LDS shared by the files has up to 64 states, not 32 (lds.SHARED_MAX_STATE_DIM);
     # 15: without a cut table's classes, the files' cycles grouped into movements by their likeness
     # (repetitions.movement_classes), each movement's LDS continued from the model of all; 16: the
-    # movements grouped by their shared nearest neighbours (repetitions._groups), not the average ratio;
-    # 17: each file of a found movement takes the most likely of the movements' LDSs (lds._most_likely)
-    version = 17
+    # movements grouped by their shared nearest neighbours (repetitions._groups), not the average ratio
+    version = 16
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
@@ -1101,10 +1100,7 @@ class Local(Method):
         wanted = [self._wants_dynamics(X) for X in Xs]
         if len(Xs) < 2 or not any(wanted):
             return [None] * len(Xs)
-        from .repetitions import Found
-        # movements found from the files' likeness are a guess: each file takes the most likely model
-        choose = any(isinstance(m, Found) for m in movements or ())
-        fits = fill_shared(Xs, checks=True, groups=movements, choose=choose)
+        fits = fill_shared(Xs, checks=True, groups=movements)
         return [(f.values, f.checks) if w else None for f, w in zip(fits, wanted)]
 
 

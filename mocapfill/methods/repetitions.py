@@ -193,13 +193,7 @@ def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]
         return none
     weight = np.zeros((len(values), label.max() + 1))  # each recording's cycle frames per class
     np.add.at(weight, ([r for r, _, _ in pieces], label), [b - a for _, a, b in pieces])
-    return [Found(f"movement {int(w.argmax())}") if w.any() else None for w in weight]
-
-
-class Found(str):
-    """A movement label movement_classes found from the cycles' likeness, not a cut table's:
-    a guess, so its files' LDS is whichever movement's model explains them best
-    (lds.fill_shared's `choose`)."""
+    return [f"movement {int(w.argmax())}" if w.any() else None for w in weight]
 
 
 UNRELATED = 10.0  # the difference ratio given to two cycles that observe no entry in common
