@@ -527,7 +527,8 @@ GROUP_ITER = 15
 # trial's. On development masks (seed 5, every marker losing half its frames), `local --cycles`
 # on the 160 cut clips: 25.2 mm at 32, 23.0 at 48, 21.0 at 64 (and with no cap, where 99.5 % of
 # the variance took 62); on the gait archive 10.6, 10.0, 10.0 and 10.3 at 96 (seed 6: 11.2,
-# 10.7, 10.6)
+# 10.7, 10.6). 80 states, forced: the clips 17.2 and 18.3 mm against 18.0 and 18.4 (seeds 5, 6),
+# the gait archive 7.8 against 7.5 (seed 5); not kept (docs/results/repetitions-repair)
 SHARED_MAX_STATE_DIM = 64
 
 
