@@ -234,6 +234,44 @@ def test_groups_of_a_shared_fit_learn_their_own_dynamics_from_the_model_of_all()
     assert np.array_equal(grouped[19].params.A, one[19].params.A) and np.array_equal(grouped[19].values, one[19].values)
 
 
+def test_a_shared_fit_does_not_depend_on_which_way_a_trial_faces_in_the_room():
+    """Trials of one movement facing different ways in the room: turning one of them about the
+    vertical turns its fills with it and leaves the others' fills as they were, because each
+    trial's body frame is turned to face as the first's (bodyframe.aligned) before the model is
+    fitted. Without that, a trial's body frame faces the way it faced in its best-observed frame,
+    and one model would learn every facing."""
+    rng = np.random.default_rng(6)
+    place = np.array([[0, 0, 1000], [250, 0, 1000], [0, 180, 1450], [-120, 60, 150], [120, -60, 150],
+                      [40, 0, 1750]], float)
+
+    def trial(facing, T=120):
+        t = np.arange(T) / 60.0
+        heading = facing + 0.6 * np.sin(0.7 * t + rng.uniform(0, 6))
+        c, s = np.cos(heading), np.sin(heading)
+        body = np.repeat(place[None], T, axis=0)
+        body[:, 3:5, 0] += 150 * np.sin(2 * np.pi * 0.9 * t + rng.uniform(0, 6))[:, None] * np.array([1, -1])
+        x = np.stack([c[:, None] * body[..., 0] - s[:, None] * body[..., 1],
+                      s[:, None] * body[..., 0] + c[:, None] * body[..., 1], body[..., 2]], axis=2)
+        x[..., :2] += np.stack([300 * t, 100 * np.sin(t)], axis=1)[:, None]
+        X = (x + rng.normal(0, 2, x.shape)).reshape(T, -1)
+        for m in rng.choice(6, 3, replace=False):
+            a = rng.integers(5, 90)
+            X[a:a + 25, 3 * m:3 * m + 3] = np.nan
+        return X
+
+    trials = [trial(f) for f in rng.uniform(-np.pi, np.pi, 5)]
+    angle = 1.9
+    R = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    turned = list(trials)
+    turned[3] = (trials[3].reshape(len(trials[3]), -1, 3) @ R.T).reshape(trials[3].shape)
+    before = lds.fill_shared(trials, state_dim=4, max_iter=8)
+    after = lds.fill_shared(turned, state_dim=4, max_iter=8)
+    for k in (0, 1, 2, 4):
+        assert np.allclose(after[k].values, before[k].values, atol=1e-6), k
+    expected = (before[3].values.reshape(-1, 6, 3) @ R.T).reshape(before[3].values.shape)
+    assert np.allclose(after[3].values, expected, atol=1e-6)
+
+
 def test_a_shared_fit_with_a_file_that_observes_nothing():
     """A file of the group with no observed value (a --cycles group's empty take) is left
     missing, without a warning, and the others are filled."""

@@ -561,6 +561,14 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     observed = np.concatenate([d[~np.isnan(d)] for d in datas])
     unit = float(np.std(observed)) if observed.size else 1.0
     prepared = [_Prepared(d, frame, 0, unit=unit or 1.0) for d in datas]
+    if frame == "body" and all(t.body is not None for t in prepared):
+        # each trial's heading is measured from its own best-observed frame, so the trials'
+        # body frames face any way (the cut clips of one HDM05 class: -180 to 180 degrees
+        # apart); turned to face as the first's mean shape, one model need not learn every
+        # facing (`local` 17: the LDS alone on a development mask of the 160 clips, the
+        # classes given, 18.45 -> 17.15 mm, seven classes of eight gaining)
+        for t, body in zip(prepared, bodyframe.aligned([t.body for t in prepared])):
+            t.reframe(body)
     count = sum(t.count for t in prepared)
     centre = sum(np.where(t.seen, t.X, 0.0).sum(axis=0) for t in prepared) / np.maximum(count, 1)
     spread = np.concatenate([(t.X - centre)[t.seen] for t in prepared])
@@ -687,6 +695,13 @@ class _Prepared:
         centre = np.where(seen, self.X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
         self.standardise(centre, (float(np.std(self.X[seen])) if seen.any() else 0.0) or 1.0)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
+
+    def reframe(self, body: "bodyframe.BodyFrame"):
+        """The trial in another body frame (the same trial turned: bodyframe.aligned)."""
+        self.body = body
+        self.X = body.to_body(self.data / self.unit)
+        centre = np.where(self.seen, self.X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
+        self.standardise(centre, (float(np.std(self.X[self.seen])) if self.seen.any() else 0.0) or 1.0)
 
     def standardise(self, centre: np.ndarray, scale: float):
         """Z, the model's coordinates: X about `centre`, in units of `scale` (0 where missing)."""
