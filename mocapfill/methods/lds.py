@@ -536,14 +536,14 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
                 tol: float = 1e-6, frame: str = "body", checks: bool = False, meet_data: bool = False,
                 blackout_checks: bool = False, groups: list | None = None, ridge: float = RIDGE) -> list[TrialFit]:
     """fill_trial for trials of one marker set that repeat one another (cut clips of movements,
-    the trials of an archive): one model for all of them. Each trial in its own body frame, all
-    about one centre and in one scale; EM learns the parameters from the trials cut into pieces
-    of SHARED_PIECE frames, taken as independent sequences of the model (at most SHARED_FRAMES
-    frames of pieces, spread evenly over the trials, which bounds the time and memory of a
-    large archive), and each trial is then smoothed whole under them. A clip's own LDS learns
-    K^2 + 2 K D numbers from a few hundred frames, half of them missing, and overfits (the 160
-    HDM05 clips with every marker losing half its frames, a development mask: 66.8 mm, one model
-    for all 33.3 mm).
+    the trials of an archive): one model for all of them. Each trial in its own body frame,
+    turned to face as the first's, all about one centre and in one scale; EM learns the
+    parameters from the trials cut into pieces of SHARED_PIECE frames, taken as independent
+    sequences of the model (at most SHARED_FRAMES frames of pieces, spread evenly over the
+    trials, which bounds the time and memory of a large archive), and each trial is then
+    smoothed whole under them. A clip's own LDS learns K^2 + 2 K D numbers from a few hundred
+    frames, half of them missing, and overfits (the 160 HDM05 clips with every marker losing
+    half its frames, a development mask: 66.8 mm, one model for all 33.3 mm).
 
     With `checks`, every observed entry is also predicted with it hidden: the E step of each
     check fold (check_folds) under the shared parameters, which are not refitted. fill_trial's
