@@ -272,6 +272,40 @@ def test_a_shared_fit_does_not_depend_on_which_way_a_trial_faces_in_the_room():
     assert np.allclose(after[3].values, expected, atol=1e-6)
 
 
+def test_the_trials_of_a_movement_face_as_its_first_even_when_unlike_the_first_trial():
+    """facing_one_way: trials turned to face as the first trial, then the trials of each group
+    as the group's first. Five noisy turned copies of a lying body's shape, after a first trial
+    whose shape matches every turn of theirs alike: turned to face that trial, they stay
+    scattered; turned within their group, they agree to the noise."""
+    from mocapfill.bodyframe import BodyFrame
+    rng = np.random.default_rng(7)
+    lying = np.array([[0, 0, 100], [800, 50, 150], [1600, -40, 120], [700, 300, 90], [700, -300, 90],
+                      [1700, 0, 200]], float)
+    # the first trial's horizontal layout q is orthogonal to the lying shape's p as complex
+    # vectors (sum p conj(q) = 0): its best turn for a lying copy is set by the copy's noise
+    p = lying[:, 0] + 1j * lying[:, 1]
+    q = rng.normal(0, 300, 6) + 1j * rng.normal(0, 300, 6)
+    q -= (q @ p.conj()) / (p @ p.conj()) * p
+    first = np.c_[q.real, q.imag, np.linspace(0, 1700, 6)]
+
+    def turned(shape, angle):
+        c, s = np.cos(angle), np.sin(angle)
+        return np.c_[c * shape[:, 0] - s * shape[:, 1], s * shape[:, 0] + c * shape[:, 1], shape[:, 2]]
+
+    bodies = [BodyFrame(np.zeros((3, 3)), np.zeros(3), 2, first)]
+    for angle in rng.uniform(-np.pi, np.pi, 5):
+        shape = turned(lying + rng.normal(0, 5, lying.shape), angle)
+        bodies.append(BodyFrame(np.zeros((3, 3)), np.full(3, -angle), 2, shape))
+
+    def spread(frames):  # how far apart the group's turned shapes are, mm
+        shapes = np.stack([f.shape for f in frames[1:]])
+        return float(np.abs(shapes - shapes.mean(axis=0)).max())
+    by_group = lds.facing_one_way(bodies, [None] + ["lying"] * 5)
+    assert spread(by_group) < 30
+    assert spread(lds.facing_one_way(bodies)) > 300
+    assert by_group[0] is bodies[0] or np.array_equal(by_group[0].heading, bodies[0].heading)
+
+
 def test_a_shared_fit_with_a_file_that_observes_nothing():
     """A file of the group with no observed value (a --cycles group's empty take) is left
     missing, without a warning, and the others are filled."""

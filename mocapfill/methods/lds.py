@@ -562,12 +562,7 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     unit = float(np.std(observed)) if observed.size else 1.0
     prepared = [_Prepared(d, frame, 0, unit=unit or 1.0) for d in datas]
     if frame == "body" and all(t.body is not None for t in prepared):
-        # each trial's heading is measured from its own best-observed frame, so the trials'
-        # body frames face any way (the cut clips of one HDM05 class: -180 to 180 degrees
-        # apart); turned to face as the first's mean shape, one model need not learn every
-        # facing (`local` 17: the LDS alone on a development mask of the 160 clips, the
-        # classes given, 18.45 -> 17.15 mm, seven classes of eight gaining)
-        for t, body in zip(prepared, bodyframe.aligned([t.body for t in prepared])):
+        for t, body in zip(prepared, facing_one_way([t.body for t in prepared], groups)):
             t.reframe(body)
     count = sum(t.count for t in prepared)
     centre = sum(np.where(t.seen, t.X, 0.0).sum(axis=0) for t in prepared) / np.maximum(count, 1)
@@ -607,6 +602,25 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
             _calibrate(fit, t, folds, blackouts)
         fits.append(fit)
     return fits
+
+
+def facing_one_way(bodies: list["bodyframe.BodyFrame"], groups: list | None = None) -> list:
+    """The trials' body frames turned to face as the first's mean shape (bodyframe.aligned), and
+    the trials of each group (a movement) then to face as the group's first: fill_shared's frames.
+    A trial's heading is measured from its own best-observed frame, so untreated the trials face
+    any way (the cut clips of one HDM05 class: -180 to 180 degrees apart) and one model would
+    learn every facing (`local` 17: the LDS alone on a development mask of the 160 clips, the
+    classes given, 18.45 -> 17.15 mm, seven classes of eight gaining). Within a group like is
+    compared with like: turned to face the first file, a movement unlike it stayed scattered
+    (lieDownFloor clips -157 to 74 degrees apart, the others within 11; `local` 18: repairs of
+    development masks 16.43 -> 16.35 and 17.04 -> 16.85 mm)."""
+    frames = bodyframe.aligned(list(bodies))
+    labels = list(groups) if groups is not None else [None] * len(frames)
+    for label in dict.fromkeys(g for g in labels if g is not None):
+        members = [k for k, g in enumerate(labels) if g == label]
+        for k, body in zip(members, bodyframe.aligned([frames[k] for k in members])):
+            frames[k] = body
+    return frames
 
 
 def _pieces(prepared: list["_Prepared"]) -> tuple[np.ndarray, np.ndarray]:

@@ -981,8 +981,9 @@ class Local(Method):
     # 15: without a cut table's classes, the files' cycles grouped into movements by their likeness
     # (repetitions.movement_classes), each movement's LDS continued from the model of all; 16: the
     # movements grouped by their shared nearest neighbours (repetitions._groups), not the average ratio;
-    # 17: the files' body frames turned to face one way before the shared LDS is fitted (lds.fill_shared)
-    version = 17
+    # 17: the files' body frames turned to face one way before the shared LDS is fitted (lds.fill_shared);
+    # 18: and the files of each movement to face as its first (lds.facing_one_way)
+    version = 18
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
