@@ -126,13 +126,18 @@ def estimate(values: np.ndarray, up: int | None = None, smooth: int = 0) -> Body
 def aligned(frames: list[BodyFrame]) -> list[BodyFrame]:
     """The frames of several trials of one marker set turned about the vertical so their mean
     shapes face the same way as the first's (each trial's heading is otherwise measured from its
-    own best-observed frame, a different phase of the movement in each)."""
-    if not frames or frames[0].shape is None:
-        return frames
-    reference = frames[0].shape
-    a, b = frames[0].horizontal
-    out = [frames[0]]
-    for f in frames[1:]:
+    own best-observed frame, a different phase of the movement in each). A frame without a shape
+    (a trial that observes nothing) is left as it is, and the first with one is the reference."""
+    first = next((f for f in frames if f.shape is not None), None)
+    if first is None:
+        return list(frames)
+    reference = first.shape
+    a, b = first.horizontal
+    out = []
+    for f in frames:
+        if f is first or f.shape is None:
+            out.append(f)
+            continue
         both = np.isfinite(reference).all(axis=1) & np.isfinite(f.shape).all(axis=1)
         if both.sum() < 2 or f.shape.shape != reference.shape:
             out.append(f)

@@ -318,6 +318,14 @@ def test_a_shared_fit_with_a_file_that_observes_nothing():
         warnings.simplefilter("error")
         fits = lds.fill_shared([X, np.full((60, Y.shape[1]), np.nan)], max_iter=5, checks=True, frame="lab")
     assert np.isfinite(fits[0].values).all() and np.isnan(fits[1].values).all()
+    # in the body frame (turned to face as the first trial that observes something), first or not
+    t = np.arange(80) / 60
+    body = np.concatenate([np.c_[100 * np.sin(t + k), 100 * np.cos(1.3 * t + k), 800 * k + 30 * np.sin(2 * t)]
+                           for k in range(4)], axis=1) + rng.normal(0, 3, (80, 12))
+    body[20:40, 3:6] = np.nan
+    for order in (1, -1):
+        fits = lds.fill_shared([body, np.full((60, 12), np.nan)][::order], max_iter=3, checks=True)[::order]
+        assert np.isfinite(fits[0].values).all() and np.isnan(fits[1].values).all(), order
 
 
 def test_a_black_out_is_filled_from_the_dynamics():
