@@ -703,17 +703,15 @@ class _Prepared:
         self.data = data
         self.seen = seen = ~np.isnan(data)
         self.unit = unit or (float(np.std(data[seen])) if seen.any() else 0.0) or 1.0
-        self.body = bodyframe.estimate(data / self.unit, smooth=1) if frame == "body" and D % 3 == 0 else None
-        self.X = self.body.to_body(data / self.unit) if self.body is not None else data / self.unit
         self.count = seen.sum(axis=0)
-        centre = np.where(seen, self.X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
-        self.standardise(centre, (float(np.std(self.X[seen])) if seen.any() else 0.0) or 1.0)
+        self.reframe(bodyframe.estimate(data / self.unit, smooth=1) if frame == "body" and D % 3 == 0 else None)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
 
-    def reframe(self, body: "bodyframe.BodyFrame"):
-        """The trial in another body frame (the same trial turned: bodyframe.aligned)."""
+    def reframe(self, body: "bodyframe.BodyFrame | None"):
+        """The trial in the body frame `body` (None: as given), about its own centre and scale
+        (fill_shared turns the trials' frames to face one way: facing_one_way)."""
         self.body = body
-        self.X = body.to_body(self.data / self.unit)
+        self.X = body.to_body(self.data / self.unit) if body is not None else self.data / self.unit
         centre = np.where(self.seen, self.X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
         self.standardise(centre, (float(np.std(self.X[self.seen])) if self.seen.any() else 0.0) or 1.0)
 
