@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from mocapfill import formats, methods, pipeline
+from mocapfill import bodyframe, formats, methods, pipeline
 from mocapfill.damage import MaskOptions, damage, file_rng
 from mocapfill.methods import lds
 from mocapfill.recording import largest_steps
@@ -369,6 +369,31 @@ def test_lds_repairs_a_real_trial_keeping_observed_values():
     quick = pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=10).for_validation(),
                               np.random.default_rng(0), pipeline.Processing())
     assert np.array_equal(quick.values[0], done.values[0]) and not np.allclose(quick.sd[0], done.sd[0])
+
+
+def test_a_marker_seen_in_one_horizontal_coordinate_is_filled_in_the_body_frame():
+    """A blank cell (one coordinate of a marker missing, the others there) crashed the body frame's
+    LDS: turning about the vertical made both horizontal coordinates NaN where the model took them
+    as observed (SVD did not converge). The model now leaves them out there; the observed ones are
+    kept, and the lone coordinate is filled about as well as the whole marker would be."""
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    horizontal = [k for k in range(3) if k != bodyframe.up_axis(rec.values)]
+    markers = np.arange(4, 10)
+    lone = rec.values.copy()
+    lone[50:80, :12] = np.nan
+    whole = lone.copy()
+    lone[100:140, 3 * markers + horizontal[0]] = np.nan
+    whole[100:140, (3 * markers[:, None] + np.arange(3)).ravel()] = np.nan
+    errors = []
+    for damaged in (lone, whole):
+        done = pipeline.complete([rec], [damaged], methods.get("lds")(max_iter=10), np.random.default_rng(0),
+                                 pipeline.Processing())
+        seen = ~np.isnan(damaged)
+        assert np.array_equal(done.values[0][seen], damaged[seen]) and not np.isnan(done.values[0]).any()
+        errors.append(np.sqrt(np.mean((done.values[0] - rec.values)[100:140, 3 * markers + horizontal[0]] ** 2)))
+    assert errors[0] <= 1.05 * errors[1], errors  # 0.354 against 0.361 measured
+    shared = lds.fill_shared([lone[:100], lone[100:]], max_iter=10)
+    assert not any(np.isnan(f.values).any() for f in shared)
 
 
 # the checks that calibrate `--method lds`'s sd in a trial without black-outs (LDS._fit)

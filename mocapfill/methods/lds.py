@@ -712,6 +712,10 @@ class _Prepared:
         (fill_shared turns the trials' frames to face one way: facing_one_way)."""
         self.body = body
         self.X = body.to_body(self.data / self.unit) if body is not None else self.data / self.unit
+        # turning about the vertical mixes a marker's two horizontal coordinates: one observed
+        # without the other (a blank cell of a CSV export) is not observed in the body frame
+        self.seen = ~np.isnan(self.X)
+        self.count = self.seen.sum(axis=0)
         centre = np.where(self.seen, self.X, 0.0).sum(axis=0) / np.maximum(self.count, 1)
         self.standardise(centre, (float(np.std(self.X[self.seen])) if self.seen.any() else 0.0) or 1.0)
 
