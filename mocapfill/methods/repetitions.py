@@ -174,9 +174,9 @@ def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]
     A recording gets the class of most of its cycle frames. All None when every cycle falls in
     one class (nothing to tell apart) or there are fewer than two cycles. On the 160 HDM05 cut
     clips of 8 classes this gives 9 groups (adjusted Rand index 0.96 against the classes) on the
-    complete clips, and 11 (0.93) with every marker damaged at ratio 0.5 (development masks 5
-    and 6; average linkage on the ratios gave 0.95, 0.83 and 0.84); the 12 gait trials stay one
-    class (docs/repetitions.md)."""
+    complete clips, and 9-11 (0.74-0.94) with every marker damaged at ratio 0.5 (development
+    masks 3-8, docs/results/movements-found); the 12 gait trials stay one class
+    (docs/repetitions.md)."""
     _, pieces, Z = _resampled_cycles(values, spans, rates)
     none = [None] * len(values)
     if Z is None:
@@ -199,6 +199,7 @@ def movement_classes(values: list[np.ndarray], spans: list[list[tuple[int, int]]
 UNRELATED = 10.0  # the difference ratio given to two cycles that observe no entry in common
 # chosen on the complete clips and development masks 5 and 6 (k 8-16, cuts 0.6-0.95 tried): k 12
 # and 0.9 gave ARI 0.96, 0.93 and 0.93; 0.95 or k 14 joined the kicks to the hops on one mask
+# (on fresh masks 3, 4, 7 and 8 they give 0.74-0.85: docs/results/movements-found)
 SHARED_NEIGHBOURS, SHARED_CUT = 12, 0.9
 
 
