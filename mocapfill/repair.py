@@ -447,7 +447,7 @@ def _fill_local_across(recordings, value_sets, method, spans, movements=None) ->
 def _across_and_dynamics(method, files, spans, rates, movements):
     """_fill_local_across's work on the group's files as a whole, for one set of values."""
     from .methods import repetitions
-    return repetitions.predictions(files, spans, rates=rates), method.shared_dynamics(files, movements)
+    return repetitions.predictions(files, spans, rates=rates), method.shared_dynamics(files, movements, rates)
 
 
 def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipeline.Filled:

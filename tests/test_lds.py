@@ -272,6 +272,33 @@ def test_a_shared_fit_does_not_depend_on_which_way_a_trial_faces_in_the_room():
     assert np.allclose(after[3].values, expected, atol=1e-6)
 
 
+def test_the_shared_models_body_frame_is_averaged_over_a_second_of_each_trial(monkeypatch):
+    """With the trials' rates, fill_shared estimates each body frame averaged over
+    SHARED_FRAME_SECONDS of that trial (a frame estimated frame by frame from damaged clips
+    jitters, and the model would learn the jitter as motion); without them, frame by frame. The
+    fills change with the frame, and every trial's still map back into the room, onto what it
+    observes."""
+    rng = np.random.default_rng(8)
+    rec = formats.read(fixture("hdm_mm_200.c3d"))
+    trials = []
+    for a, b in ((0, 100), (100, 200)):
+        X = rec.values[a:b].copy()
+        for m in rng.choice(X.shape[1] // 3, 12, replace=False):
+            s = rng.integers(0, 60)
+            X[s:s + 30, 3 * m:3 * m + 3] = np.nan
+        trials.append(X)
+    asked = []
+    estimate = lds.bodyframe.estimate
+    monkeypatch.setattr(lds.bodyframe, "estimate", lambda v, *a, **k: asked.append(k.get("smooth")) or estimate(v, *a, **k))
+    plain = lds.fill_shared(trials, state_dim=4, max_iter=5)
+    smoothed = lds.fill_shared(trials, state_dim=4, max_iter=5, rates=[120.0, 60.0])
+    assert asked == [1, 1, round(lds.SHARED_FRAME_SECONDS * 120), round(lds.SHARED_FRAME_SECONDS * 60)]
+    assert not np.allclose(plain[0].values, smoothed[0].values)
+    for fit, X in zip(smoothed, trials):  # in the room, where the trial is
+        seen = ~np.isnan(X)
+        assert np.sqrt(np.mean((fit.values - X)[seen] ** 2)) < 0.01 * np.nanstd(X)  # 0.001-0.0015 measured
+
+
 def test_the_trials_of_a_movement_face_as_its_first_even_when_unlike_the_first_trial():
     """facing_one_way: trials turned to face as the first trial, then the trials of each group
     as the group's first. Five noisy turned copies of a lying body's shape, after a first trial

@@ -515,6 +515,14 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     return fits
 
 
+# the body frame of the shared model (fill_shared) is averaged over this many seconds of each
+# trial: estimated frame by frame from damaged clips it jitters (the HDM05 cut clips, every
+# marker damaged: 17 mm RMS from the complete clips' frame, median over clips), and the model
+# must learn the jitter as motion. On development masks 5 and 6 of the cut clips, 1 s gave
+# `repair --cycles files` 14.71 and 15.21 mm against 16.35 and 16.85 unsmoothed (an LDS alone on a
+# quarter of the clips: 0.125, 0.25, 0.5 and 1 s gave 23.9, 23.0, 21.9 and 20.9 mm against 24.6,
+# a constant frame per clip 21.3); the gait archive's mask 5, 6.9 against 7.0
+SHARED_FRAME_SECONDS = 1.0
 # the shared model (fill_shared): EM learns from pieces of SHARED_PIECE frames, at most
 # SHARED_FRAMES frames of them, in SHARED_ITER iterations; a group's model (a movement class)
 # continues from it for GROUP_ITER iterations on the group's pieces
@@ -534,7 +542,8 @@ SHARED_MAX_STATE_DIM = 64
 
 def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter: int = SHARED_ITER,
                 tol: float = 1e-6, frame: str = "body", checks: bool = False, meet_data: bool = False,
-                blackout_checks: bool = False, groups: list | None = None, ridge: float = RIDGE) -> list[TrialFit]:
+                blackout_checks: bool = False, groups: list | None = None, ridge: float = RIDGE,
+                rates: list[float | None] | None = None) -> list[TrialFit]:
     """fill_trial for trials of one marker set that repeat one another (cut clips of movements,
     the trials of an archive): one model for all of them. Each trial in its own body frame,
     turned to face as the first's, all about one centre and in one scale; EM learns the
@@ -557,10 +566,13 @@ def fill_shared(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
     33.3 mm with one model for all, 29.1 with each class's model fitted from scratch, and
     continued from the model of all 27.6, 26.3 and 25.7 mm after 3, 8 and 15 iterations, every
     class gaining). The other trials keep the model of all. `ridge`: the prior on the rows of C
-    (RIDGE; 0: plain maximum likelihood), its lambda set from the pieces (initial)."""
+    (RIDGE; 0: plain maximum likelihood), its lambda set from the pieces (initial). `rates`:
+    each trial's frame rate (Hz), for the body frame averaged over SHARED_FRAME_SECONDS (None:
+    the frame of every frame as estimated)."""
     observed = np.concatenate([d[~np.isnan(d)] for d in datas])
     unit = float(np.std(observed)) if observed.size else 1.0
-    prepared = [_Prepared(d, frame, 0, unit=unit or 1.0) for d in datas]
+    smooth = [max(1, int(round(SHARED_FRAME_SECONDS * r))) if r else 1 for r in (rates or [None] * len(datas))]
+    prepared = [_Prepared(d, frame, 0, unit=unit or 1.0, smooth=k) for d, k in zip(datas, smooth)]
     if frame == "body" and all(t.body is not None for t in prepared):
         for t, body in zip(prepared, facing_one_way([t.body for t in prepared], groups)):
             t.reframe(body)
@@ -698,13 +710,13 @@ class _Prepared:
     """A trial as fill_trials fits it: in the body's frame (estimated on data of unit size, so
     that it scales with the data), centred and scaled; to_data maps predictions back."""
 
-    def __init__(self, data: np.ndarray, frame: str, chunk_frames: int, unit: float | None = None):
+    def __init__(self, data: np.ndarray, frame: str, chunk_frames: int, unit: float | None = None, smooth: int = 1):
         T, D = data.shape
         self.data = data
         self.seen = seen = ~np.isnan(data)
         self.unit = unit or (float(np.std(data[seen])) if seen.any() else 0.0) or 1.0
         self.count = seen.sum(axis=0)
-        self.reframe(bodyframe.estimate(data / self.unit, smooth=1) if frame == "body" and D % 3 == 0 else None)
+        self.reframe(bodyframe.estimate(data / self.unit, smooth=smooth) if frame == "body" and D % 3 == 0 else None)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
 
     def reframe(self, body: "bodyframe.BodyFrame | None"):

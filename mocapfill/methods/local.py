@@ -982,8 +982,9 @@ class Local(Method):
     # (repetitions.movement_classes), each movement's LDS continued from the model of all; 16: the
     # movements grouped by their shared nearest neighbours (repetitions._groups), not the average ratio;
     # 17: the files' body frames turned to face one way before the shared LDS is fitted (lds.fill_shared);
-    # 18: and the files of each movement to face as its first (lds.facing_one_way)
-    version = 18
+    # 18: and the files of each movement to face as its first (lds.facing_one_way); 19: that LDS's
+    # body frame averaged over a second (lds.SHARED_FRAME_SECONDS)
+    version = 19
     single_trial = True
     has_variance = True
     independent_sequences = True  # (each sequence in data units)
@@ -1091,18 +1092,20 @@ class Local(Method):
                                   dynamics=fit))
         return out
 
-    def shared_dynamics(self, Xs: list[np.ndarray], movements: list | None = None) -> list:
+    def shared_dynamics(self, Xs: list[np.ndarray], movements: list | None = None,
+                        rates: list[float | None] | None = None) -> list:
         """Per trial, the `dynamics` pair of fill_trials from an LDS shared by the trials
         (lds.fill_shared: repetitions of a movement, whose model learns from all of them), for
         the trials that want dynamics (_wants_dynamics); None for the others, and for every
         trial when there are fewer than two (a trial alone keeps its own LDS). `movements`: a
         class per trial (a cut table's) or None; the trials of a class held by two or more get
-        that class's model, continued from the model of all (fill_shared's `groups`)."""
+        that class's model, continued from the model of all (fill_shared's `groups`); `rates`
+        their frame rates (fill_shared's body frame is averaged over a second)."""
         from .lds import fill_shared
         wanted = [self._wants_dynamics(X) for X in Xs]
         if len(Xs) < 2 or not any(wanted):
             return [None] * len(Xs)
-        fits = fill_shared(Xs, checks=True, groups=movements)
+        fits = fill_shared(Xs, checks=True, groups=movements, rates=rates)
         return [(f.values, f.checks) if w else None for f, w in zip(fits, wanted)]
 
 
