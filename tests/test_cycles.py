@@ -233,16 +233,17 @@ def test_body_frame_fill_maps_back_to_the_lab():
 
 def test_a_cut_tables_classes_reach_the_shared_dynamics(tmp_path, monkeypatch):
     """repair --cycles table:FILE.csv gives local each file's class (its cycles' movement), in
-    the group's order, so the files of a movement share their dynamics model."""
+    the group's order, so the files of a movement share their dynamics model; and each file's
+    frame rate, over which the model's body frame is averaged."""
     from mocapfill.methods.local import Local
     from mocapfill.repair import RepairOptions
     from mocapfill.repair import run as repair_run
     seen = []
     real = Local.shared_dynamics
 
-    def spy(self, Xs, movements=None):
-        seen.append(list(movements))
-        return real(self, Xs, movements)
+    def spy(self, Xs, movements=None, rates=None):
+        seen.append((list(movements), list(rates)))
+        return real(self, Xs, movements, rates)
     monkeypatch.setattr(Local, "shared_dynamics", spy)
     src = fixture("gait-header.csv")
     frames = formats.read(src).frames
@@ -253,7 +254,7 @@ def test_a_cut_tables_classes_reach_the_shared_dynamics(tmp_path, monkeypatch):
     table = tmp_path / "cuts.csv"
     table.write_text(f"path,start,stop,class\na.csv,0,{frames},walk\nb.csv,0,{frames},run\nc.csv,0,{frames},walk\n")
     repair_run(paths, tmp_path / "out", RepairOptions(plots=False, validate=False, cycles=f"table:{table}"))
-    assert seen == [["walk", "run", "walk"]]
+    assert seen == [(["walk", "run", "walk"], [formats.read(src).rate] * 3)]
 
 
 def test_repair_with_a_cut_table_fits_cycles_and_fills_the_rest(tmp_path):
