@@ -521,7 +521,7 @@ def fill_trials(datas: list[np.ndarray], state_dim: int | None = None, max_iter:
 # must learn the jitter as motion. On development masks 5 and 6 of the cut clips, 1 s gave
 # `repair --cycles files` 14.71 and 15.21 mm against 16.35 and 16.85 unsmoothed (an LDS alone on a
 # quarter of the clips: 0.125, 0.25, 0.5 and 1 s gave 23.9, 23.0, 21.9 and 20.9 mm against 24.6,
-# a constant frame per clip 21.3); the gait archive's mask 5, 6.9 against 7.0
+# a constant frame per clip 21.3); the gait archive's mask 5 (100 Hz), 7.0 either way
 SHARED_FRAME_SECONDS = 1.0
 # the shared model (fill_shared): EM learns from pieces of SHARED_PIECE frames, at most
 # SHARED_FRAMES frames of them, in SHARED_ITER iterations; a group's model (a movement class)
@@ -713,9 +713,8 @@ class _Prepared:
     def __init__(self, data: np.ndarray, frame: str, chunk_frames: int, unit: float | None = None, smooth: int = 1):
         T, D = data.shape
         self.data = data
-        self.seen = seen = ~np.isnan(data)
+        seen = ~np.isnan(data)
         self.unit = unit or (float(np.std(data[seen])) if seen.any() else 0.0) or 1.0
-        self.count = seen.sum(axis=0)
         self.reframe(bodyframe.estimate(data / self.unit, smooth=smooth) if frame == "body" and D % 3 == 0 else None)
         self.chunks = max(min(MAX_CHUNKS, T // chunk_frames) if chunk_frames else 1, 1)
 
