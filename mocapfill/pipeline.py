@@ -200,7 +200,8 @@ def complete_kind(recordings: list[Recording], values: list[np.ndarray], method:
     factor = to_mm(recordings)
     context = methods.FitContext(units_per_value=seqs.scale * factor, offset=seqs.mean * factor,
                                  kind=recordings[0].kind,
-                                 sequence_frames=np.array([p.length for p in seqs.pieces], dtype=float))
+                                 sequence_frames=np.array([p.length for p in seqs.pieces], dtype=float),
+                                 sequence_rates=_sequence_rates(recordings, seqs))
     completion = method.fit(seqs.Y, rng, context)
     back, variance = seqs.to_frames(completion.mean, completion.variance)
     if frames is not None:  # back to the lab: the same centre and heading, so exactly inverse
@@ -214,6 +215,16 @@ def complete_kind(recordings: list[Recording], values: list[np.ndarray], method:
     if variance is not None:
         sd = [np.where(np.isnan(v), np.sqrt(np.maximum(var, 0.0)), 0.0) for v, var in zip(values, variance)]
     return Filled(filled, sd, completion, seqs, frames)
+
+
+def _sequence_rates(recordings: list[Recording], seqs) -> np.ndarray | None:
+    """Frames per second of each sequence as the method sees it: its recording's rate times
+    the sequence's length over the frames it stands for (None when a rate is unknown)."""
+    T = seqs.Y.shape[1]
+    rates = [recordings[p.recording].rate for p in seqs.pieces]
+    if any(not r for r in rates):
+        return None
+    return np.array([r * T / p.length for r, p in zip(rates, seqs.pieces)], dtype=float)
 
 
 def to_mm(recordings: list[Recording]) -> float:

@@ -218,7 +218,8 @@ def render_summary(summary: dict) -> str:
             lines += ["", "## Single-task (STL) against multi-task (MTL) learning, RMSE per class",
                       "", "Normalised by the joint set's standard deviation, so STL and MTL share one scale "
                       "(thesis Table 6.6).", ""]
-            alone = [m for m in summary["methods"] if methods.get(m).independent_sequences]
+            params = summary.get("options", {}).get("params", {})
+            alone = [m for m in summary["methods"] if methods.get(m).from_params(params.get(m)).independent_sequences]
             if alone:
                 lines += [f"{', '.join(alone)} fill each sequence from that sequence alone: fitting a class "
                           "alone gives the same fills, so they are not refitted and STL equals MTL.", ""]

@@ -706,3 +706,28 @@ def test_a_file_with_an_unlabelled_trajectory_joins_its_repetitions(tmp_path):
     star = 3 * source.names.index("*99")
     truth = np.array([[float(v) + 50.0 if v else np.nan for v in row[13:16]] for row in rows[100:120]])
     assert np.sqrt(np.nanmean((repaired.values[100:120, star:star + 3] - truth) ** 2)) < 20.0
+
+
+def test_local_given_repetitions_as_sequences_fills_from_the_others():
+    """`local` with repetitions=True (a benchmark of clips: each sequence one repetition) fills
+    each sequence also from the others, as `repair --cycles files` does, and says its sequences
+    are not independent (so --stl refits each class)."""
+    from mocapfill.methods import FitContext
+    from mocapfill.methods.local import Local
+    from mocapfill.sequences import Resampler
+    rng = np.random.default_rng(8)
+    T = 90
+    truth = np.stack([Resampler(len(t), T).forward(t) for t in _repetitions(10, 100, rng)])
+    Y = truth.copy()
+    for k in range(len(Y)):  # each repetition loses every marker but two for a while
+        lo = 10 + 6 * k
+        Y[k, lo:lo + 30, 6:] = np.nan
+    context = FitContext(sequence_rates=np.full(len(Y), 120.0))
+    alone, helped = Local(), Local(repetitions=True)
+    assert alone.independent_sequences and not helped.independent_sequences
+    gone = np.isnan(Y)
+
+    def err(method):
+        fill = method.fit(Y, np.random.default_rng(0), context).mean
+        return np.sqrt(np.mean((fill - truth)[gone] ** 2))
+    assert err(helped) < 0.5 * err(alone)

@@ -88,3 +88,21 @@ def test_overlapping_pieces_blend_without_seam():
     back, _ = s.to_frames(Z)
     jumps = np.abs(np.diff(back[0][:, 0]))
     assert jumps.max() < 0.05
+
+
+def test_methods_are_told_each_sequences_rate_as_resampled():
+    """FitContext.sequence_rates: a 240-frame file at 120 Hz resampled to T = 60 is 30 Hz; a
+    120-frame one at 100 Hz, 50 Hz (local's shared LDS averages its body frame over a second)."""
+    from mocapfill import methods, pipeline
+    from mocapfill.recording import Recording
+    seen = {}
+
+    class Spy(methods.Method):
+        def _fit(self, Y, rng, context):
+            seen["rates"] = context.sequence_rates
+            return methods.Completion(mean=np.nan_to_num(Y))
+    rng = np.random.default_rng(0)
+    recordings = [Recording(rng.normal(size=(n, 6)), ["a", "b"], rate, "mm", "markers")
+                  for n, rate in ((240, 120.0), (120, 100.0))]
+    pipeline.complete(recordings, [r.values for r in recordings], Spy(), rng, pipeline.Processing(length=60))
+    np.testing.assert_allclose(seen["rates"], [30.0, 50.0])

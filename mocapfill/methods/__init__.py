@@ -34,6 +34,8 @@ class FitContext:
     # frames of its recording each sequence stands for (None: equal): a held-out score weighs
     # each sequence's errors as the frames they will be mapped back to
     sequence_frames: np.ndarray | None = None
+    # frames per second of each sequence as given (its recording's rate, times the resampling)
+    sequence_rates: np.ndarray | None = None
 
     def to_data(self, Y: np.ndarray) -> np.ndarray:
         return Y * self.units_per_value + self.offset

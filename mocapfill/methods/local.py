@@ -992,7 +992,7 @@ class Local(Method):
 
     def __init__(self, neighbours: int = 6, power: float = 2.0, reach: float = 3.0, pca: bool = True,
                  weighting: str = "auto", factors: int = 0, template: bool = True, shape: bool = True,
-                 dynamics: str = "auto"):
+                 dynamics: str = "auto", repetitions: bool = False):
         self.neighbours = positive("neighbours", neighbours, integer=True)
         if self.neighbours < 3:
             raise ValueError("neighbours must be at least 3 (a rigid frame needs three points)")
@@ -1011,6 +1011,10 @@ class Local(Method):
         if dynamics not in ("auto", "on", "off"):
             raise ValueError("dynamics must be auto (under heavy damage: heavily_damaged), on or off")
         self.dynamics = dynamics
+        # the sequences given together repeat one another (a benchmark of clips or cycles): each is
+        # also filled from the others, with the predictors of `repair --cycles` (_fill_local_across)
+        self.repetitions = bool(repetitions)
+        self.independent_sequences = not self.repetitions
 
     def _fit(self, Y, rng, context):
         if context.kind != "markers" or Y.shape[2] % 3:
@@ -1022,7 +1026,9 @@ class Local(Method):
         var = np.zeros_like(Y)
         gaps = covered = 0
         s = context.units_per_value
-        for n, result in enumerate(self.fill_trials([context.to_data(Y[n]) for n in range(len(Y))])):
+        Xs = [context.to_data(Y[n]) for n in range(len(Y))]
+        acrosses, dynamics = self.across_sequences(Xs, context.sequence_rates) if self.repetitions else (None, None)
+        for n, result in enumerate(self.fill_trials(Xs, acrosses, dynamics)):
             mean[n] = context.from_data(result.values)
             var[n] = np.where(np.isnan(result.sd), np.nan, (result.sd / s) ** 2)
             gaps, covered = gaps + result.gaps, covered + result.covered
@@ -1091,6 +1097,21 @@ class Local(Method):
                                   factors=self.factors, template=self.template, shape=self.shape, across=across,
                                   dynamics=fit))
         return out
+
+    def across_sequences(self, Xs: list[np.ndarray], rates=None) -> tuple[list | None, list | None]:
+        """fill_trials's `acrosses` and `dynamics` for trials that are each one repetition (as
+        `repair --cycles files` has them): every trial predicted from the others
+        (repetitions.predictions) and, under heavy damage, the LDS shared by each movement found
+        among them (repetitions.movement_classes, shared_dynamics). `rates`: frames per second of
+        each trial, or None. (None, None) for fewer than two trials."""
+        from . import repetitions
+        if len(Xs) < 2:
+            return None, None
+        spans = [[(0, len(X))] for X in Xs]
+        rates = [None] * len(Xs) if rates is None else [float(r) for r in rates]
+        movements = repetitions.movement_classes(Xs, spans, rates)
+        predicted, checks = repetitions.predictions(Xs, spans, rates=rates)
+        return list(zip(predicted, checks)), self.shared_dynamics(Xs, movements, rates)
 
     def shared_dynamics(self, Xs: list[np.ndarray], movements: list | None = None,
                         rates: list[float | None] | None = None) -> list:
