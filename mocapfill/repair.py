@@ -418,8 +418,8 @@ def _fill_local_across(recordings, value_sets, method, spans, movements=None) ->
     # each set's repetitions predicted and, under heavy damage, an LDS learned from all the files
     # of a movement (a file alone keeps its own LDS: local.shared_dynamics), in two processes
     rates = [r.rate for r in recordings]
-    predicted, dynamics = zip(*parallel.side_by_side(_across_and_dynamics, [
-        (method, files, spans, rates, movements) for files in mm]))
+    predicted, dynamics = zip(*parallel.side_by_side(method.repetition_predictors, [
+        (files, spans, rates, movements) for files in mm]))
     # the files are filled one by one once the repetitions are predicted: in two processes when
     # this task has the machine (the 12 gait trials: 136 s one after another), each file's sets
     # together (local.fill_trials), or a file alone its sets each in its own process
@@ -442,12 +442,6 @@ def _fill_local_across(recordings, value_sets, method, spans, movements=None) ->
         sd = [np.where(np.isnan(v), d.sd / to_mm, 0.0) for v, d in zip(values, done)]
         out.append(pipeline.Filled(filled, sd, Completion(mean=np.empty(0), info=info), None))
     return out
-
-
-def _across_and_dynamics(method, files, spans, rates, movements):
-    """_fill_local_across's work on the group's files as a whole, for one set of values."""
-    from .methods import repetitions
-    return repetitions.predictions(files, spans, rates=rates), method.shared_dynamics(files, movements, rates)
 
 
 def _fill_cycles(recordings, values, method, seed, processing, spans) -> pipeline.Filled:

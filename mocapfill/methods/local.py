@@ -1109,9 +1109,16 @@ class Local(Method):
             return None, None
         spans = [[(0, len(X))] for X in Xs]
         rates = [None] * len(Xs) if rates is None else [float(r) for r in rates]
-        movements = repetitions.movement_classes(Xs, spans, rates)
-        predicted, checks = repetitions.predictions(Xs, spans, rates=rates)
-        return list(zip(predicted, checks)), self.shared_dynamics(Xs, movements, rates)
+        (predicted, checks), dynamics = self.repetition_predictors(
+            Xs, spans, rates, repetitions.movement_classes(Xs, spans, rates))
+        return list(zip(predicted, checks)), dynamics
+
+    def repetition_predictors(self, Xs: list[np.ndarray], spans: list, rates: list, movements: list | None):
+        """The trials' cycles (`spans`) predicted from the other cycles, as (predictions, checks)
+        (repetitions.predictions), and shared_dynamics: what `repair --cycles` and
+        across_sequences add to fill_trials."""
+        from . import repetitions
+        return repetitions.predictions(Xs, spans, rates=rates), self.shared_dynamics(Xs, movements, rates)
 
     def shared_dynamics(self, Xs: list[np.ndarray], movements: list | None = None,
                         rates: list[float | None] | None = None) -> list:
