@@ -293,16 +293,26 @@ def run(paths: list[str], out_dir, options: BenchmarkOptions, progress=None):
         raise UsageError("--stl and --classify need classes: give --classes MANIFEST.csv or --class-pattern REGEX")
     if options.classes and len(set(options.classes)) < 2 and options.classify:
         raise UsageError("--classify needs at least two classes")
-    per_method = {m: {} for m in options.methods}
-    for m, key, value in options.params:
-        if m not in per_method:
-            raise UsageError(f"--param {m}.{key}: {m} is not among --methods")
-        per_method[m][key] = value
+    per_method = method_params(options)
     for m in options.methods:
         methods.get(m).from_params(per_method[m])  # validate before any work
     # one run per output folder (a lock), and report files that are directories stop it first
     with output_folder(out_dir, reserved=("results.csv", "summary.md", "summary.json")):
         return _run_grid(paths, Path(out_dir), options, per_method, progress)
+
+
+def method_params(options: BenchmarkOptions) -> dict:
+    """Each method's parameters from options.params. With --cycles, `local` fills each cycle
+    also from the other cycles (repetitions=True), as `repair --cycles` does, unless told
+    otherwise: the benchmark then scores the repair a user of --cycles gets."""
+    per_method = {m: {} for m in options.methods}
+    for m, key, value in options.params:
+        if m not in per_method:
+            raise UsageError(f"--param {m}.{key}: {m} is not among --methods")
+        per_method[m][key] = value
+    if options.cycles and "local" in per_method:
+        per_method["local"].setdefault("repetitions", "True")
+    return per_method
 
 
 def _run_grid(paths: list[str], out_dir: Path, options: BenchmarkOptions, per_method: dict, progress):

@@ -414,6 +414,13 @@ def test_benchmark_with_cycles_damages_each_cycle_and_reports_them(tmp_path):
         removed = damage(r, MaskOptions(ratio=0.5), np.random.default_rng(k))
         per_marker = removed.reshape(45, -1, 3).any(axis=2).mean(axis=0)
         assert np.all(np.abs(per_marker - 0.5) < 0.15)
+    # local is scored as repair --cycles runs it: each cycle also filled from the others
+    assert summary["options"]["params"] == {}  # interp alone: nothing to set
+    options = benchmark.BenchmarkOptions(methods=("interp", "local"), cycles="files")
+    assert benchmark.method_params(options) == {"interp": {}, "local": {"repetitions": "True"}}
+    told = benchmark.BenchmarkOptions(methods=("local",), cycles="files", params=(("local", "repetitions", "False"),))
+    assert benchmark.method_params(told) == {"local": {"repetitions": "False"}}
+    assert benchmark.method_params(benchmark.BenchmarkOptions(methods=("local",))) == {"local": {}}
     bad = run_cli("benchmark", src, "-o", tmp_path / "b2", "--methods", "interp", "--ratios", "0.5",
                   "--repetitions", "1", "--cycles", "events:Foot Strike")
     assert bad.returncode == 2 and "has no events" in bad.stderr and not (tmp_path / "b2").exists()
