@@ -221,7 +221,8 @@ def render_summary(summary: dict) -> str:
             params = summary.get("options", {}).get("params", {})
             alone = [m for m in summary["methods"] if methods.get(m).from_params(params.get(m)).independent_sequences]
             if alone:
-                lines += [f"{', '.join(alone)} fill each sequence from that sequence alone: fitting a class "
+                verb = "fills" if len(alone) == 1 else "fill"
+                lines += [f"{', '.join(alone)} {verb} each sequence from that sequence alone: fitting a class "
                           "alone gives the same fills, so they are not refitted and STL equals MTL.", ""]
             lines += head
             for m in summary["methods"]:
