@@ -66,8 +66,8 @@ def aligned_clips(recordings, classes) -> list[np.ndarray]:
                 dist[a, b] = dist[b, a] = dtw(centred[members[a]], centred[members[b]])[0]
         medoid = members[int(np.argmin(dist.sum(axis=1)))]
         for k in members:
-            path = dtw(centred[k], centred[medoid])[1]
-            warped = np.array([np.mean([i for i, jj in path if jj == j]) for j in range(T)])
+            i, j = np.array(dtw(centred[k], centred[medoid])[1]).T
+            warped = np.bincount(j, weights=i, minlength=T) / np.bincount(j, minlength=T)  # mean clip frame per medoid frame
             out[k] = resampled(recordings[k].values, warped * (recordings[k].frames - 1) / (T - 1))
     return out
 
